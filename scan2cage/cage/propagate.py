@@ -1,0 +1,229 @@
+"""Maximal dispersion d* by lazy bottleneck Dijkstra over the implicit roadmap.
+
+d*(C) = min over edges (C, C′) of max(d*(C′), d(C ∩ C′)), from the collapsed
+vertices W_i^φ at 0 (paper step 4; DESIGN.md facts 2–3). Edges are one finger
+crossing one facet. An edge enters the edge heap keyed by max(d*(u), its cheap
+lower bound) and is solved only when that key is below every unfinished
+vertex's key — edges whose bound cannot improve their target are never solved
+(fact 6). The search is resumable: ``advance`` stops when edges must be
+solved and hands them out as a batch, ``relax`` takes their certified lower
+bounds, so any QP backend can drive it; ``run_pairwise`` drives it with the
+compiled pairwise kernel without leaving compiled code.
+
+``graph`` = (verts, ranks, dense, n_cells, binom, symmetric, cf_off,
+cell_facets, facet_cells, Dcc, Dfc, W, ceiling).
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+from numba import njit
+from numba.typed import List
+
+from scan2cage.cage.kernels import pairwise_element
+from scan2cage.cage.roadmap import index_of
+
+__all__ = ["Search", "advance", "new_search", "relax", "run_pairwise", "vertex_bound"]
+
+BATCH = 256
+
+
+@njit(cache=True)
+def _new_heaps():
+    vheap = List()
+    vheap.append((0.0, np.int64(0)))
+    vheap.pop()
+    eheap = List()
+    eheap.append((0.0, np.int64(0), np.int64(0), np.int64(0), np.int64(0)))
+    eheap.pop()
+    return vheap, eheap
+
+
+@njit(cache=True)
+def vertex_bound(t, W, Dcc):
+    """Cheap lower bound Σ_{j<k} w_jk dist(W_j, W_k)² of a vertex."""
+    s = 0.0
+    for a in range(t.shape[0]):
+        for b in range(a + 1, t.shape[0]):
+            s += W[a, b] * Dcc[t[a], t[b]]
+    return s
+
+
+@njit(cache=True)
+def _edge_bound(t, j, f, W, Dcc, Dfc):
+    s = 0.0
+    phi = t.shape[0]
+    for a in range(phi):
+        if a == j:
+            continue
+        s += W[a, j] * Dfc[f, t[a]]
+        for b in range(a + 1, phi):
+            if b != j:
+                s += W[a, b] * Dcc[t[a], t[b]]
+    return s
+
+
+@njit(cache=True)
+def neighbour(t, j, b, symmetric):
+    """The tuple t with finger j moved to cell b (re-sorted for multisets)."""
+    nt = t.copy()
+    nt[j] = b
+    if symmetric:
+        # one entry changed: bubble it into place
+        k = j
+        while k > 0 and nt[k - 1] > nt[k]:
+            nt[k - 1], nt[k] = nt[k], nt[k - 1]
+            k -= 1
+        while k < nt.shape[0] - 1 and nt[k + 1] < nt[k]:
+            nt[k + 1], nt[k] = nt[k], nt[k + 1]
+            k += 1
+    return nt
+
+
+@njit(cache=True)
+def _seed(graph, dstar, vheap):
+    verts, ranks, dense, n_cells, binom, symmetric = graph[:6]
+    phi = verts.shape[1]
+    t = np.zeros(phi, dtype=np.int64)
+    for i in range(n_cells):
+        t[:] = i
+        v = index_of(t, symmetric, n_cells, binom, ranks, dense)
+        if v >= 0:
+            dstar[v] = 0.0
+            heapq.heappush(vheap, (0.0, np.int64(v)))
+
+
+@njit(cache=True)
+def _expand(v, graph, dstar, final, eheap, lazy, counters):
+    verts, ranks, dense, n_cells, binom, symmetric, cf_off, cell_facets, facet_cells = graph[:9]
+    Dcc, Dfc, W, ceiling = graph[9], graph[10], graph[11], graph[12]
+    t = verts[v]
+    phi = t.shape[0]
+    for j in range(phi):
+        if symmetric and j > 0 and t[j] == t[j - 1]:
+            continue
+        a = t[j]
+        for q in range(cf_off[a], cf_off[a + 1]):
+            f = cell_facets[q]
+            b = facet_cells[f, 0] if facet_cells[f, 1] == a else facet_cells[f, 1]
+            w = index_of(neighbour(t, j, b, symmetric), symmetric, n_cells, binom, ranks, dense)
+            if w < 0 or final[w]:
+                continue
+            key = dstar[v]
+            if lazy:
+                key = max(key, _edge_bound(t, j, f, W, Dcc, Dfc))
+            if key >= dstar[w] or key >= ceiling:
+                counters[2] += 1
+                continue
+            heapq.heappush(eheap, (key, np.int64(v), np.int64(j), np.int64(f), np.int64(w)))
+            counters[1] += 1
+
+
+@njit(cache=True)
+def advance(graph, dstar, final, vheap, eheap, lazy, counters, b_key, b_u, b_w, b_elem):
+    """Run the search until edges need values; return how many were put in the batch (0 = done).
+
+    counters: [vertices settled, edges queued, edges skipped by bound, edges solved].
+    """
+    verts, n_cells = graph[0], graph[3]
+    cap = b_key.shape[0]
+    while True:
+        vk = vheap[0][0] if len(vheap) > 0 else np.inf
+        ek = eheap[0][0] if len(eheap) > 0 else np.inf
+        if vk == np.inf and ek == np.inf:
+            return 0
+        if vk <= ek:
+            key, v = heapq.heappop(vheap)
+            if final[v] or key > dstar[v]:
+                continue
+            final[v] = True
+            counters[0] += 1
+            _expand(v, graph, dstar, final, eheap, lazy, counters)
+            continue
+        n = 0
+        while len(eheap) > 0 and eheap[0][0] < vk and n < cap:
+            key, u, j, f, w = heapq.heappop(eheap)
+            if final[w] or key >= dstar[w]:
+                counters[2] += 1
+                continue
+            b_key[n] = key
+            b_u[n] = u
+            b_w[n] = w
+            b_elem[n, :] = verts[u]
+            b_elem[n, j] = n_cells + f
+            n += 1
+        if n > 0:
+            counters[3] += n
+            return n
+
+
+@njit(cache=True)
+def relax(graph, dstar, final, vheap, n, b_key, b_w, lb):
+    """Offer max(key, certified lower bound) of each solved edge to its target vertex."""
+    ceiling = graph[12]
+    for i in range(n):
+        w = b_w[i]
+        cand = max(b_key[i], lb[i])
+        if not final[w] and cand < dstar[w] and cand < ceiling:
+            dstar[w] = cand
+            heapq.heappush(vheap, (cand, np.int64(w)))
+
+
+@njit(cache=True)
+def run_pairwise(graph, tab, atol, rtol, dstar, final, vheap, eheap, lazy, counters):
+    """The whole search with the compiled pairwise kernel solving every batch."""
+    phi = graph[0].shape[1]
+    eta = tab[8].shape[1]
+    b_key = np.empty(BATCH)
+    b_u = np.empty(BATCH, dtype=np.int64)
+    b_w = np.empty(BATCH, dtype=np.int64)
+    b_elem = np.empty((BATCH, phi), dtype=np.int64)
+    lb = np.empty(BATCH)
+    X = np.empty((phi, eta))
+    while True:
+        n = advance(graph, dstar, final, vheap, eheap, lazy, counters, b_key, b_u, b_w, b_elem)
+        if n == 0:
+            return
+        for i in range(n):
+            lb[i] = pairwise_element(b_elem[i], tab, atol, rtol, X)[0]
+        relax(graph, dstar, final, vheap, n, b_key, b_w, lb)
+
+
+class Search:
+    """State of one propagation: d*, settled flags, heaps and counters."""
+
+    def __init__(self, graph: tuple, lazy: bool) -> None:
+        n_vertices = graph[0].shape[0]
+        self.graph = graph
+        self.lazy = lazy
+        self.dstar = np.full(n_vertices, np.inf)
+        self.final = np.zeros(n_vertices, dtype=np.bool_)
+        self.vheap, self.eheap = _new_heaps()
+        self.counters = np.zeros(4, dtype=np.int64)
+        _seed(graph, self.dstar, self.vheap)
+
+    def run(self, solve_lower_bounds) -> None:
+        """Drive the search with ``solve_lower_bounds(elems (N, φ)) -> lower bounds (N,)``."""
+        phi = self.graph[0].shape[1]
+        b_key = np.empty(BATCH)
+        b_u = np.empty(BATCH, dtype=np.int64)
+        b_w = np.empty(BATCH, dtype=np.int64)
+        b_elem = np.empty((BATCH, phi), dtype=np.int64)
+        while True:
+            n = advance(self.graph, self.dstar, self.final, self.vheap, self.eheap, self.lazy,
+                        self.counters, b_key, b_u, b_w, b_elem)
+            if n == 0:
+                return
+            lb = np.asarray(solve_lower_bounds(b_elem[:n].copy()), dtype=float)
+            relax(self.graph, self.dstar, self.final, self.vheap, n, b_key, b_w, lb)
+
+    def run_pairwise(self, tab: tuple, atol: float, rtol: float) -> None:
+        run_pairwise(self.graph, tab, atol, rtol, self.dstar, self.final, self.vheap, self.eheap,
+                     self.lazy, self.counters)
+
+
+def new_search(graph: tuple, lazy: bool = True) -> Search:
+    """A search seeded at the collapsed vertices (d* = 0)."""
+    return Search(graph, lazy)

@@ -1,0 +1,51 @@
+"""Sensor data in the fixed frame, as the bounds need it: rays with ranges.
+
+Readers turn log messages into these records; the bounds (``perception``)
+consume only these, never messages. Lengths are metres, times nanoseconds.
+A range of NaN means "no return" on that ray.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["PlanarScan", "RayBundle"]
+
+
+@dataclass(frozen=True)
+class PlanarScan:
+    """One planar range scan (a LaserScan) in the fixed frame.
+
+    Beams are in angular order; beams ``i`` and ``i + 1`` are neighbours (so
+    the free triangle between them may be carved) exactly when
+    ``neighbours[i]`` is true.
+    """
+
+    stamp_ns: int
+    source: str  # "topic#index" of the message, for reports
+    origin: np.ndarray  # (2,)
+    directions: np.ndarray  # (n, 2) unit vectors
+    ranges: np.ndarray  # (n,), NaN = no return
+    neighbours: np.ndarray  # (n - 1,) bool
+    max_range: float
+
+
+@dataclass(frozen=True)
+class RayBundle:
+    """One 3D range frame (depth image, organised or unorganised cloud) in the fixed frame.
+
+    ``triangles`` lists triples of neighbouring rays (grid cells split in two
+    for organised data, a triangulation of ray directions otherwise); only
+    those triples may span a free pyramid or an occupied prism.
+    """
+
+    stamp_ns: int
+    source: str
+    origin: np.ndarray  # (3,)
+    directions: np.ndarray  # (k, 3) unit vectors
+    ranges: np.ndarray  # (k,), NaN = no return
+    triangles: np.ndarray  # (t, 3) int indices into the rays
+    max_range: float
+    image_shape: tuple[int, int] | None = None  # (H, W) when the rays come from an image grid
