@@ -25,7 +25,7 @@ from scan2cage.cage.table import PolytopeTable
 
 __all__ = ["pairwise_batch", "pairwise_element", "project", "table_arrays"]
 
-_MAX_NEWTON = 60
+_MAX_REFINE = 64
 
 
 def table_arrays(t: PolytopeTable) -> tuple:
@@ -96,18 +96,28 @@ def _affine_projection(c, M, rhs, m, y, lam):
 
 @njit(cache=True)
 def project(c, p, tab, x, M):
+    """Project c onto polytope p; write it into ``x``, the active normals into ``M``.
+
+    Returns how many rows of ``M`` are active. See ``_project_active``.
+    """
+    eta = c.shape[0]
+    return _project_active(c, p, tab, x, M, np.empty(eta), np.empty(eta, dtype=np.int64))
+
+
+@njit(cache=True)
+def _project_active(c, p, tab, x, M, rhs, act):
     """Project c onto polytope p (primal active set from an interior point).
 
-    Writes the projection into ``x`` and the active constraint normals into
-    the first rows of ``M``; returns how many rows are active. The result is
-    always feasible; it is the exact projection unless the iteration cap is hit
-    (degenerate input), which the certified bound of the caller absorbs.
+    Fills ``x`` with the projection and the first m rows of ``M``/``rhs``/``act``
+    with the active constraints (normal, offset, row id; id −1 is the facet's
+    equality); returns m. The result is always feasible; it is the exact
+    projection unless the iteration cap is hit (degenerate input), which the
+    caller's certified bound absorbs.
     """
     h_off, A, b, has_eq, eq_normal, eq_offset, _v_off, _V, center = tab
     eta = c.shape[0]
     x[:] = center[p]
-    rhs = np.empty(eta)
-    act = np.full(eta, -2, dtype=np.int64)
+    act[:] = -2
     lam = np.zeros(eta)
     y = np.empty(eta)
     m = 0
@@ -126,7 +136,8 @@ def project(c, p, tab, x, M):
         step2 = 0.0
         for k in range(eta):
             step2 += (y[k] - x[k]) ** 2
-        if step2 <= tiny * tiny:
+        if step2 <= tiny * tiny or m == eta:
+            # at the minimiser of the current face (a vertex when m = η): check multipliers
             worst = -1
             dist = np.sqrt(np.sum((c - x) ** 2))
             wval = -1e-12 * (dist + tiny)
@@ -164,8 +175,6 @@ def project(c, p, tab, x, M):
         for k in range(eta):
             x[k] += alpha * (y[k] - x[k])
         if block >= 0:
-            if m == eta:
-                break
             M[m, :] = A[block]
             rhs[m] = b[block]
             act[m] = block
@@ -187,37 +196,118 @@ def _support(p, direction, tab):
 
 
 @njit(cache=True)
-def _evaluate(c, elem, tab, X, H, g):
-    """Project c onto each polytope of elem; fill X, Newton matrix H and gradient g; return f."""
+def _pinv_solve(H, r):
+    """Least-norm solution of H z = r for symmetric positive semidefinite H (pseudo-inverse)."""
+    w, V = np.linalg.eigh(H)
+    top = max(w[-1], 0.0)
+    z = np.zeros(r.shape[0])
+    for i in range(w.shape[0]):
+        if w[i] > 1e-12 * top and w[i] > 0.0:
+            coef = 0.0
+            for k in range(r.shape[0]):
+                coef += V[k, i] * r[k]
+            for k in range(r.shape[0]):
+                z[k] += coef / w[i] * V[k, i]
+    return z
+
+
+@njit(cache=True)
+def _minimise(elem, tab, c, X):
+    """Minimise f(c) = Σ_k dist(c, W_k)² by active set over its quadratic pieces.
+
+    On the current pieces (each projection's active face) f is quadratic; a
+    Newton step to the piece's minimiser is cut at the first breakpoint, where a
+    projection gains a constraint (ratio test on feasibility) or loses one (its
+    multiplier reaches zero), like a primal active-set QP. Writes the final
+    projections into X and returns c.
+    """
+    h_off, A, b = tab[0], tab[1], tab[2]
     phi = elem.shape[0]
     eta = c.shape[0]
+    Ms = np.zeros((phi, eta, eta))
+    rhss = np.zeros((phi, eta))
+    acts = np.full((phi, eta), -2, dtype=np.int64)
+    ms = np.zeros(phi, dtype=np.int64)
+    lam = np.zeros((phi, eta))
+    dp = np.empty((phi, eta))
+    dlam = np.zeros((phi, eta))
+    zero = np.zeros(eta)
+    unit = np.zeros(eta)
+    col = np.empty(eta)
+    scratch = np.empty(eta)
+    budget = 8
+    for k in range(phi):
+        ms[k] = _project_active(c, elem[k], tab, X[k], Ms[k], rhss[k], acts[k])
+        budget += 2 * (h_off[elem[k] + 1] - h_off[elem[k]])
+    size = 0.0
+    for k in range(eta):
+        size = max(size, abs(c[k]))
+    tiny = 1e-15 * (size + 1.0)
+    for _ in range(budget):
+        g = np.zeros(eta)
+        H = np.zeros((eta, eta))
+        for k in range(phi):
+            _affine_projection(c, Ms[k], rhss[k], ms[k], X[k], lam[k])
+            for r in range(eta):
+                g[r] += c[r] - X[k, r]
+            for r in range(eta):
+                unit[:] = 0.0
+                unit[r] = 1.0
+                _affine_projection(unit, Ms[k], zero, ms[k], col, scratch)
+                for q in range(eta):
+                    H[q, r] += unit[q] - col[q]
+        delta = _pinv_solve(H, -g)
+        dnorm = np.sqrt(np.sum(delta * delta))
+        if dnorm <= tiny:
+            break
+        best_t = 1.0
+        ev_k, ev_add, ev_row = -1, False, -1
+        for k in range(phi):
+            _affine_projection(delta, Ms[k], zero, ms[k], dp[k], dlam[k])
+            p = elem[k]
+            for i in range(h_off[p], h_off[p + 1]):
+                active = False
+                for r in range(ms[k]):
+                    if acts[k, r] == i:
+                        active = True
+                if active:
+                    continue
+                den = 0.0
+                slack = b[i]
+                for q in range(eta):
+                    den += A[i, q] * dp[k, q]
+                    slack -= A[i, q] * X[k, q]
+                if den > 1e-13 * dnorm:
+                    t = max(slack / den, 0.0)
+                    if t < best_t:
+                        best_t, ev_k, ev_add, ev_row = t, k, True, i
+            for r in range(ms[k]):
+                if acts[k, r] >= 0 and dlam[k, r] < -1e-13 * dnorm:
+                    t = max(-lam[k, r] / dlam[k, r], 0.0)
+                    if t < best_t:
+                        best_t, ev_k, ev_add, ev_row = t, k, False, r
+        for q in range(eta):
+            c[q] += best_t * delta[q]
+        if ev_k < 0:
+            break
+        m = ms[ev_k]
+        if ev_add:
+            if m == eta:
+                break
+            Ms[ev_k, m, :] = A[ev_row]
+            rhss[ev_k, m] = b[ev_row]
+            acts[ev_k, m] = ev_row
+            ms[ev_k] = m + 1
+        else:
+            last = m - 1
+            Ms[ev_k, ev_row, :] = Ms[ev_k, last, :]
+            rhss[ev_k, ev_row] = rhss[ev_k, last]
+            acts[ev_k, ev_row] = acts[ev_k, last]
+            ms[ev_k] = last
     M = np.empty((eta, eta))
-    H[:, :] = 0.0
-    g[:] = 0.0
-    f = 0.0
-    for j in range(phi):
-        m = project(c, elem[j], tab, X[j], M)
-        for k in range(eta):
-            d = c[k] - X[j, k]
-            g[k] += d
-            f += d * d
-        if m > 0:
-            # orthogonal projector onto span(M[:m]) = Mᵀ (M Mᵀ)⁻¹ M, column by column
-            G = np.empty((m, m))
-            for a in range(m):
-                for bb in range(m):
-                    s = 0.0
-                    for k in range(eta):
-                        s += M[a, k] * M[bb, k]
-                    G[a, bb] = s
-            for k in range(eta):
-                z = _solve_small(G, M[:m, k].copy(), m)
-                for r in range(eta):
-                    s = 0.0
-                    for a in range(m):
-                        s += M[a, r] * z[a]
-                    H[r, k] += s
-    return f
+    for k in range(phi):
+        project(c, elem[k], tab, X[k], M)
+    return c
 
 
 @njit(cache=True)
@@ -245,7 +335,10 @@ def _certificate(elem, tab, X):
 def pairwise_element(elem, tab, atol, rtol, X_out):
     """Least pairwise dispersion over the polytopes ``elem``: returns (lower, upper) bounds.
 
-    ``X_out`` (φ×η) receives the feasible formation whose dispersion is the upper bound.
+    ``X_out`` (φ×η) receives the feasible formation whose dispersion is the
+    upper bound. If the active-set pass leaves a gap (degenerate input),
+    averaged projections — a gradient step that never increases f — continue
+    from the best point until the certificate closes or the budget ends.
     """
     phi = elem.shape[0]
     center = tab[8]
@@ -255,40 +348,27 @@ def pairwise_element(elem, tab, atol, rtol, X_out):
         c += center[elem[j]]
     c /= phi
     X = np.empty((phi, eta))
-    H = np.empty((eta, eta))
-    g = np.empty(eta)
-    f = _evaluate(c, elem, tab, X, H, g)
+    c = _minimise(elem, tab, c, X)
     best_ub = np.inf
     best_lb = 0.0
-    for _ in range(_MAX_NEWTON):
+    M = np.empty((eta, eta))
+    for it in range(_MAX_REFINE + 1):
         ub, lb = _certificate(elem, tab, X)
         if ub < best_ub:
             best_ub = ub
             X_out[:, :] = X
         best_lb = max(best_lb, lb)
-        if best_ub - best_lb <= atol + rtol * best_ub:
+        if best_ub - best_lb <= atol + rtol * best_ub or it == _MAX_REFINE:
             break
-        # semismooth Newton step on the current quadratic piece
-        trace = 0.0
-        for k in range(eta):
-            trace += H[k, k]
-        Hr = H.copy()
-        for k in range(eta):
-            Hr[k, k] += 1e-12 * (trace + 1.0)
-        delta = _solve_small(Hr, -g, eta)
-        c_new = c + delta
-        X_new = np.empty((phi, eta))
-        H_new = np.empty((eta, eta))
-        g_new = np.empty(eta)
-        f_new = _evaluate(c_new, elem, tab, X_new, H_new, g_new)
-        if not f_new < f:
-            # averaged projections: a gradient step of length 1/L, never increases f
-            c_new = np.zeros(eta)
+        c[:] = 0.0
+        for j in range(phi):
+            c += X[j]
+        c /= phi
+        if it % 8 == 7:
+            c = _minimise(elem, tab, c, X)
+        else:
             for j in range(phi):
-                c_new += X[j]
-            c_new /= phi
-            f_new = _evaluate(c_new, elem, tab, X_new, H_new, g_new)
-        c, X, H, g, f = c_new, X_new, H_new, g_new, f_new
+                project(c, elem[j], tab, X[j], M)
     return phi * best_lb, phi * best_ub
 
 
