@@ -35,7 +35,7 @@ class OsqpBackend:
 
     table: PolytopeTable
     weights: np.ndarray
-    eps: float = 1e-10
+    eps: float = 1e-8  # OSQP's eps_abs = eps_rel; the certified bound absorbs the rest
     max_iter: int = 20000
 
     def __post_init__(self) -> None:
