@@ -1,0 +1,80 @@
+"""``sensor_msgs/LaserScan`` → PlanarScan in the fixed frame.
+
+A beam has a return when ``range_min <= r < range_max`` and r is finite;
+everything else (NaN, inf, negative, at or beyond range_max — some drivers
+write range_max for "nothing seen") becomes NaN. The scan plane must be
+parallel to the fixed x-y plane within ``max_tilt_rad``; ranges are then
+projected onto that plane (exact for objects that are vertical prisms).
+
+Example:
+    >>> from types import SimpleNamespace as NS
+    >>> msg = NS(header=NS(stamp=NS(sec=1, nanosec=0), frame_id="laser"),
+    ...          angle_min=0.0, angle_increment=np.pi / 2, range_min=0.1, range_max=10.0,
+    ...          ranges=[1.0, float("nan"), 2.0, 3.0])
+    >>> scan = read_laserscan(msg, np.eye(4), "/scan#0")
+    >>> scan.ranges.tolist(), scan.neighbours.tolist()
+    ([1.0, nan, 2.0, 3.0], [False, False, True])
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from scan2cage.errors import UnsupportedMessage
+from scan2cage.ingest.fields import header_of
+from scan2cage.ingest.records import PlanarScan
+
+__all__ = ["DEFAULT_MAX_TILT_RAD", "read_laserscan", "valid_ranges"]
+
+DEFAULT_MAX_TILT_RAD = 0.01  # scan plane vs. fixed x-y plane
+
+
+def valid_ranges(ranges: np.ndarray, range_min: float, range_max: float) -> np.ndarray:
+    """Ranges with every non-return (NaN, inf, < range_min, >= range_max) set to NaN.
+
+    >>> valid_ranges(np.array([-1.0, 0.5, np.inf, 10.0]), 0.1, 10.0).tolist()
+    [nan, 0.5, nan, nan]
+    """
+    r = np.asarray(ranges, dtype=float)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(r) & (r >= range_min) & (r < range_max)
+    return np.where(ok, r, np.nan)
+
+
+def read_laserscan(message: Any, pose: np.ndarray, source: str,
+                   max_tilt_rad: float = DEFAULT_MAX_TILT_RAD) -> PlanarScan:
+    """A decoded LaserScan and the 4×4 pose of its frame in the fixed frame → PlanarScan."""
+    stamp, frame = header_of(message)
+    ranges = np.asarray(message.ranges, dtype=float)
+    if ranges.size == 0:
+        raise UnsupportedMessage(f"{source}: LaserScan in {frame!r} has no beams")
+    increment = float(message.angle_increment)
+    if not np.isfinite(increment) or increment == 0.0 or not np.isfinite(message.angle_min):
+        raise UnsupportedMessage(
+            f"{source}: LaserScan angle_min={message.angle_min}, "
+            f"angle_increment={increment}; expected finite values and a non-zero increment"
+        )
+    rotation = np.asarray(pose, dtype=float)[:3, :3]
+    tilt = float(np.arccos(np.clip(abs(rotation[2, 2]), -1.0, 1.0)))
+    if tilt > max_tilt_rad:
+        raise UnsupportedMessage(
+            f"{source}: the scan plane of {frame!r} is tilted {np.degrees(tilt):.3f}° from the "
+            f"fixed x-y plane; at most {np.degrees(max_tilt_rad):.3f}° is supported in 2D"
+        )
+    angles = float(message.angle_min) + increment * np.arange(ranges.size)
+    beams = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+    planar = (beams @ rotation.T)[:, :2]
+    scale = np.linalg.norm(planar, axis=1)  # cos of each beam's elevation, ≥ cos(tilt)
+    r = valid_ranges(ranges, float(message.range_min), float(message.range_max))
+    has_return = np.isfinite(r)
+    return PlanarScan(
+        stamp_ns=stamp,
+        source=source,
+        origin=np.asarray(pose, dtype=float)[:2, 3].copy(),
+        directions=planar / scale[:, None],
+        ranges=r * scale,
+        neighbours=has_return[:-1] & has_return[1:],
+        max_range=float(message.range_max),
+    )
