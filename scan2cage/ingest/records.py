@@ -49,3 +49,4 @@ class RayBundle:
     triangles: np.ndarray  # (t, 3) int indices into the rays
     max_range: float
     image_shape: tuple[int, int] | None = None  # (H, W) when the rays come from an image grid
+    range_noise: np.ndarray | None = None  # (k,) per-ray noise bound ε_i; None: the global ε
