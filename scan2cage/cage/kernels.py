@@ -2,16 +2,20 @@
 
 For the pairwise dispersion Σ_{j<k} ‖x_j − x_k‖² the least dispersion over
 W_1 × … × W_φ equals φ · min_c Σ_k dist(c, W_k)² (DESIGN.md fact 5). The
-inner function is convex and piecewise quadratic in c ∈ R^η; we minimise it
-with semismooth Newton steps (falling back to the averaged-projection step,
-which never increases it) and certify every result with a dual bound: for
-λ_k = 2(x̄ − x_k), any x_k,
+inner function is convex and piecewise quadratic in c ∈ R^η; we minimise it by
+active set over its quadratic pieces and certify every result with a dual
+bound: for λ_k = 2(x̄ − x_k), any x_k,
 
     min Σ_k dist(c, W_k)² ≥ −Σ_k [σ_{W_k}(λ_k) + ‖λ_k‖²/4]     (Σ_k λ_k = 0)
 
 where σ is the support function (a max over the polytope's vertices). The
 bound is exact at the optimum, so the lower bound that feeds d* is certified
 whatever the iteration did (DESIGN.md fact 8).
+
+An active face is kept as its constraint rows M (m ≤ η rows), offsets r and
+the inverse of the Gram matrix M Mᵀ, so projecting onto the face's affine
+hull, its multipliers and its projector are a few small matrix products. All
+scratch lives in a per-element workspace: the inner loops allocate nothing.
 
 ``tab`` is the tuple ``table_arrays(PolytopeTable)``.
 """
@@ -34,131 +38,161 @@ def table_arrays(t: PolytopeTable) -> tuple:
 
 
 @njit(cache=True)
-def _solve_small(G, r, m):
-    """Solve the m×m system G z = r in place by Gaussian elimination with partial pivoting."""
-    G = G[:m, :m].copy()
-    z = r[:m].copy()
+def _gram_inverse(M, m, Gi, G):
+    """Gi[:m, :m] = (M[:m] M[:m]ᵀ)⁻¹ by Gauss–Jordan with partial pivoting; G: (η, 2η) scratch."""
+    eta = M.shape[1]
+    for i in range(m):
+        for j in range(m):
+            s = 0.0
+            for k in range(eta):
+                s += M[i, k] * M[j, k]
+            G[i, j] = s
+            G[i, m + j] = 1.0 if i == j else 0.0
     for col in range(m):
         piv = col
         for row in range(col + 1, m):
             if abs(G[row, col]) > abs(G[piv, col]):
                 piv = row
         if piv != col:
-            for k in range(m):
+            for k in range(2 * m):
                 G[col, k], G[piv, k] = G[piv, k], G[col, k]
-            z[col], z[piv] = z[piv], z[col]
         d = G[col, col]
         if d == 0.0:
             d = 1e-300
-        for row in range(col + 1, m):
-            f = G[row, col] / d
-            if f != 0.0:
-                for k in range(col, m):
-                    G[row, k] -= f * G[col, k]
-                z[row] -= f * z[col]
-    for col in range(m - 1, -1, -1):
-        s = z[col]
-        for k in range(col + 1, m):
-            s -= G[col, k] * z[k]
-        d = G[col, col]
-        z[col] = s / (d if d != 0.0 else 1e-300)
-    return z
+        inv = 1.0 / d
+        for k in range(2 * m):
+            G[col, k] *= inv
+        for row in range(m):
+            if row != col:
+                f = G[row, col]
+                if f != 0.0:
+                    for k in range(2 * m):
+                        G[row, k] -= f * G[col, k]
+    for i in range(m):
+        for j in range(m):
+            Gi[i, j] = G[i, m + j]
 
 
 @njit(cache=True)
-def _affine_projection(c, M, rhs, m, y, lam):
-    """y = projection of c onto {x : M[:m] x = rhs[:m]}; lam its multipliers (c − y = Mᵀ lam)."""
+def _face_point(c, M, r, Gi, m, y, lam, res):
+    """y = projection of c onto {x : M x = r} (m rows), lam its multipliers: c − y = Mᵀ lam.
+
+    ``res`` is scratch of length η.
+    """
     eta = c.shape[0]
-    if m == 0:
-        y[:] = c
-        return
-    G = np.empty((m, m))
-    r = np.empty(m)
     for i in range(m):
-        s = -rhs[i]
-        for k in range(eta):
-            s += M[i, k] * c[k]
-        r[i] = s
+        s = 0.0
         for j in range(m):
-            g = 0.0
+            w = -r[j]
             for k in range(eta):
-                g += M[i, k] * M[j, k]
-            G[i, j] = g
-    z = _solve_small(G, r, m)
+                w += M[j, k] * c[k]
+            s += Gi[i, j] * w
+        lam[i] = s
     for k in range(eta):
         s = c[k]
         for i in range(m):
-            s -= M[i, k] * z[i]
+            s -= M[i, k] * lam[i]
         y[k] = s
+    # one step of iterative refinement: nearly parallel rows make Gi ill-conditioned
+    for j in range(m):
+        w = -r[j]
+        for k in range(eta):
+            w += M[j, k] * y[k]
+        res[j] = w
     for i in range(m):
-        lam[i] = z[i]
+        s = 0.0
+        for j in range(m):
+            s += Gi[i, j] * res[j]
+        for k in range(eta):
+            y[k] -= M[i, k] * s
+        lam[i] += s
 
 
 @njit(cache=True)
-def project(c, p, tab, x, M):
-    """Project c onto polytope p; write it into ``x``, the active normals into ``M``.
-
-    Returns how many rows of ``M`` are active. See ``_project_active``.
-    """
-    eta = c.shape[0]
-    return _project_active(c, p, tab, x, M, np.empty(eta), np.empty(eta, dtype=np.int64))
+def _face_direction(d, M, Gi, m, dy, dlam):
+    """How y and lam of ``_face_point`` change per unit move of c along d."""
+    eta = d.shape[0]
+    for i in range(m):
+        s = 0.0
+        for j in range(m):
+            w = 0.0
+            for k in range(eta):
+                w += M[j, k] * d[k]
+            s += Gi[i, j] * w
+        dlam[i] = s
+    for k in range(eta):
+        s = d[k]
+        for i in range(m):
+            s -= M[i, k] * dlam[i]
+        dy[k] = s
 
 
 @njit(cache=True)
-def _project_active(c, p, tab, x, M, rhs, act):
+def _drop_row(M, r, act, m, row):
+    last = m - 1
+    for k in range(M.shape[1]):
+        M[row, k] = M[last, k]
+    r[row] = r[last]
+    act[row] = act[last]
+
+
+@njit(cache=True)
+def _project_active(c, p, tab, x, M, r, act, Gi, y, lam, res, G):
     """Project c onto polytope p (primal active set from an interior point).
 
-    Fills ``x`` with the projection and the first m rows of ``M``/``rhs``/``act``
-    with the active constraints (normal, offset, row id; id −1 is the facet's
-    equality); returns m. The result is always feasible; it is the exact
-    projection unless the iteration cap is hit (degenerate input), which the
-    caller's certified bound absorbs.
+    Fills ``x`` with the projection and the first m rows of ``M``/``r``/``act``
+    (id −1: the facet's equality) and ``Gi`` with the active face; returns m.
+    ``y``, ``lam`` and ``res`` are scratch of length η, ``G`` of shape (η, 2η).
+    The result is always feasible; it is the exact projection unless the
+    iteration cap is hit (degenerate input), which the caller's certified
+    bound absorbs.
     """
     h_off, A, b, has_eq, eq_normal, eq_offset, _v_off, _V, center = tab
     eta = c.shape[0]
-    x[:] = center[p]
-    act[:] = -2
-    lam = np.zeros(eta)
-    y = np.empty(eta)
+    for k in range(eta):
+        x[k] = center[p, k]
     m = 0
     if has_eq[p]:
-        M[0, :] = eq_normal[p]
-        rhs[0] = eq_offset[p]
+        for k in range(eta):
+            M[0, k] = eq_normal[p, k]
+        r[0] = eq_offset[p]
         act[0] = -1
         m = 1
+    _gram_inverse(M, m, Gi, G)
     size = 0.0
     for k in range(eta):
         size = max(size, abs(c[k]), abs(x[k]))
     tiny = 1e-14 * (size + 1e-300)
     lo, hi = h_off[p], h_off[p + 1]
     for _ in range(4 * (hi - lo) + 8):
-        _affine_projection(c, M, rhs, m, y, lam)
+        _face_point(c, M, r, Gi, m, y, lam, res)
         step2 = 0.0
         for k in range(eta):
             step2 += (y[k] - x[k]) ** 2
         if step2 <= tiny * tiny or m == eta:
             # at the minimiser of the current face (a vertex when m = η): check multipliers
+            dist = 0.0
+            for k in range(eta):
+                dist += (c[k] - x[k]) ** 2
             worst = -1
-            dist = np.sqrt(np.sum((c - x) ** 2))
-            wval = -1e-12 * (dist + tiny)
-            for r in range(m):
-                if act[r] >= 0 and lam[r] < wval:
-                    wval = lam[r]
-                    worst = r
+            wval = -1e-12 * (np.sqrt(dist) + tiny)
+            for row in range(m):
+                if act[row] >= 0 and lam[row] < wval:
+                    wval = lam[row]
+                    worst = row
             if worst < 0:
                 break
+            _drop_row(M, r, act, m, worst)
             m -= 1
-            M[worst, :] = M[m, :]
-            rhs[worst] = rhs[m]
-            act[worst] = act[m]
+            _gram_inverse(M, m, Gi, G)
             continue
         alpha = 1.0
         block = -1
         step_norm = np.sqrt(step2)
         for i in range(lo, hi):
             active = False
-            for r in range(m):
-                if act[r] == i:
+            for row in range(m):
+                if act[row] == i:
                     active = True
             if active:
                 continue
@@ -175,11 +209,25 @@ def _project_active(c, p, tab, x, M, rhs, act):
         for k in range(eta):
             x[k] += alpha * (y[k] - x[k])
         if block >= 0:
-            M[m, :] = A[block]
-            rhs[m] = b[block]
+            for k in range(eta):
+                M[m, k] = A[block, k]
+            r[m] = b[block]
             act[m] = block
             m += 1
+            _gram_inverse(M, m, Gi, G)
     return m
+
+
+@njit(cache=True)
+def project(c, p, tab, x, M):
+    """Project c onto polytope p; write it into ``x``, the active normals into ``M``.
+
+    Returns how many rows of ``M`` are active (see ``_project_active``).
+    """
+    eta = c.shape[0]
+    return _project_active(c, p, tab, x, M, np.empty(eta), np.empty(eta, dtype=np.int64),
+                           np.empty((eta, eta)), np.empty(eta), np.empty(eta), np.empty(eta),
+                           np.empty((eta, 2 * eta)))
 
 
 @njit(cache=True)
@@ -196,19 +244,18 @@ def _support(p, direction, tab):
 
 
 @njit(cache=True)
-def _pinv_solve(H, r):
-    """Least-norm solution of H z = r for symmetric positive semidefinite H (pseudo-inverse)."""
+def _pinv_solve(H, rhs, out):
+    """Least-norm solution of H z = rhs for symmetric positive semidefinite H (pseudo-inverse)."""
     w, V = np.linalg.eigh(H)
     top = max(w[-1], 0.0)
-    z = np.zeros(r.shape[0])
+    out[:] = 0.0
     for i in range(w.shape[0]):
         if w[i] > 1e-12 * top and w[i] > 0.0:
             coef = 0.0
-            for k in range(r.shape[0]):
-                coef += V[k, i] * r[k]
-            for k in range(r.shape[0]):
-                z[k] += coef / w[i] * V[k, i]
-    return z
+            for k in range(rhs.shape[0]):
+                coef += V[k, i] * rhs[k]
+            for k in range(rhs.shape[0]):
+                out[k] += coef / w[i] * V[k, i]
 
 
 @njit(cache=True)
@@ -225,50 +272,60 @@ def _minimise(elem, tab, c, X):
     phi = elem.shape[0]
     eta = c.shape[0]
     Ms = np.zeros((phi, eta, eta))
-    rhss = np.zeros((phi, eta))
+    rs = np.zeros((phi, eta))
     acts = np.full((phi, eta), -2, dtype=np.int64)
+    Gis = np.zeros((phi, eta, eta))
     ms = np.zeros(phi, dtype=np.int64)
     lam = np.zeros((phi, eta))
     dp = np.empty((phi, eta))
     dlam = np.zeros((phi, eta))
-    zero = np.zeros(eta)
-    unit = np.zeros(eta)
-    col = np.empty(eta)
+    y = np.empty(eta)
     scratch = np.empty(eta)
+    res = np.empty(eta)
+    G = np.empty((eta, 2 * eta))
+    g = np.empty(eta)
+    H = np.empty((eta, eta))
+    delta = np.empty(eta)
     budget = 8
     for k in range(phi):
-        ms[k] = _project_active(c, elem[k], tab, X[k], Ms[k], rhss[k], acts[k])
+        ms[k] = _project_active(c, elem[k], tab, X[k], Ms[k], rs[k], acts[k], Gis[k], y,
+                                scratch, res, G)
         budget += 2 * (h_off[elem[k] + 1] - h_off[elem[k]])
     size = 0.0
-    for k in range(eta):
-        size = max(size, abs(c[k]))
+    for q in range(eta):
+        size = max(size, abs(c[q]))
     tiny = 1e-15 * (size + 1.0)
     for _ in range(budget):
-        g = np.zeros(eta)
-        H = np.zeros((eta, eta))
+        g[:] = 0.0
+        H[:, :] = 0.0
         for k in range(phi):
-            _affine_projection(c, Ms[k], rhss[k], ms[k], X[k], lam[k])
-            for r in range(eta):
-                g[r] += c[r] - X[k, r]
-            for r in range(eta):
-                unit[:] = 0.0
-                unit[r] = 1.0
-                _affine_projection(unit, Ms[k], zero, ms[k], col, scratch)
-                for q in range(eta):
-                    H[q, r] += unit[q] - col[q]
-        delta = _pinv_solve(H, -g)
+            m = ms[k]
+            _face_point(c, Ms[k], rs[k], Gis[k], m, X[k], lam[k], res)
+            for q in range(eta):
+                g[q] += c[q] - X[k, q]
+            # projector onto the face normals: Mᵀ Gi M
+            for q in range(eta):
+                for s in range(eta):
+                    v = 0.0
+                    for i in range(m):
+                        for j in range(m):
+                            v += Ms[k, i, q] * Gis[k, i, j] * Ms[k, j, s]
+                    H[q, s] += v
+        for q in range(eta):
+            scratch[q] = -g[q]
+        _pinv_solve(H, scratch, delta)
         dnorm = np.sqrt(np.sum(delta * delta))
         if dnorm <= tiny:
             break
         best_t = 1.0
         ev_k, ev_add, ev_row = -1, False, -1
         for k in range(phi):
-            _affine_projection(delta, Ms[k], zero, ms[k], dp[k], dlam[k])
+            _face_direction(delta, Ms[k], Gis[k], ms[k], dp[k], dlam[k])
             p = elem[k]
             for i in range(h_off[p], h_off[p + 1]):
                 active = False
-                for r in range(ms[k]):
-                    if acts[k, r] == i:
+                for row in range(ms[k]):
+                    if acts[k, row] == i:
                         active = True
                 if active:
                     continue
@@ -281,11 +338,11 @@ def _minimise(elem, tab, c, X):
                     t = max(slack / den, 0.0)
                     if t < best_t:
                         best_t, ev_k, ev_add, ev_row = t, k, True, i
-            for r in range(ms[k]):
-                if acts[k, r] >= 0 and dlam[k, r] < -1e-13 * dnorm:
-                    t = max(-lam[k, r] / dlam[k, r], 0.0)
+            for row in range(ms[k]):
+                if acts[k, row] >= 0 and dlam[k, row] < -1e-13 * dnorm:
+                    t = max(-lam[k, row] / dlam[k, row], 0.0)
                     if t < best_t:
-                        best_t, ev_k, ev_add, ev_row = t, k, False, r
+                        best_t, ev_k, ev_add, ev_row = t, k, False, row
         for q in range(eta):
             c[q] += best_t * delta[q]
         if ev_k < 0:
@@ -294,38 +351,36 @@ def _minimise(elem, tab, c, X):
         if ev_add:
             if m == eta:
                 break
-            Ms[ev_k, m, :] = A[ev_row]
-            rhss[ev_k, m] = b[ev_row]
+            for q in range(eta):
+                Ms[ev_k, m, q] = A[ev_row, q]
+            rs[ev_k, m] = b[ev_row]
             acts[ev_k, m] = ev_row
             ms[ev_k] = m + 1
         else:
-            last = m - 1
-            Ms[ev_k, ev_row, :] = Ms[ev_k, last, :]
-            rhss[ev_k, ev_row] = rhss[ev_k, last]
-            acts[ev_k, ev_row] = acts[ev_k, last]
-            ms[ev_k] = last
-    M = np.empty((eta, eta))
+            _drop_row(Ms[ev_k], rs[ev_k], acts[ev_k], m, ev_row)
+            ms[ev_k] = m - 1
+        _gram_inverse(Ms[ev_k], ms[ev_k], Gis[ev_k], G)
     for k in range(phi):
-        project(c, elem[k], tab, X[k], M)
+        _project_active(c, elem[k], tab, X[k], Ms[k], rs[k], acts[k], Gis[k], y, scratch, res,
+                        G)
     return c
 
 
 @njit(cache=True)
-def _certificate(elem, tab, X):
+def _certificate(elem, tab, X, lam):
     """(upper, lower) bounds on min Σ_k dist(c, W_k)² from feasible points X (see module doc)."""
     phi, eta = X.shape
-    xbar = np.zeros(eta)
-    for j in range(phi):
-        xbar += X[j]
-    xbar /= phi
     ub = 0.0
     lb = 0.0
-    lam = np.empty(eta)
     for j in range(phi):
         d2 = 0.0
         for k in range(eta):
-            lam[k] = 2.0 * (xbar[k] - X[j, k])
-            d2 += (xbar[k] - X[j, k]) ** 2
+            xbar = 0.0
+            for i in range(phi):
+                xbar += X[i, k]
+            xbar /= phi
+            lam[k] = 2.0 * (xbar - X[j, k])
+            d2 += (xbar - X[j, k]) ** 2
         ub += d2
         lb -= _support(elem[j], lam, tab) + d2
     return ub, lb
@@ -348,12 +403,13 @@ def pairwise_element(elem, tab, atol, rtol, X_out):
         c += center[elem[j]]
     c /= phi
     X = np.empty((phi, eta))
+    lam = np.empty(eta)
     c = _minimise(elem, tab, c, X)
     best_ub = np.inf
     best_lb = 0.0
     M = np.empty((eta, eta))
     for it in range(_MAX_REFINE + 1):
-        ub, lb = _certificate(elem, tab, X)
+        ub, lb = _certificate(elem, tab, X, lam)
         if ub < best_ub:
             best_ub = ub
             X_out[:, :] = X
