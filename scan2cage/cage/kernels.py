@@ -30,6 +30,8 @@ from scan2cage.cage.table import PolytopeTable
 __all__ = ["pairwise_batch", "pairwise_element", "project", "table_arrays"]
 
 _MAX_REFINE = 64
+# certified lower bounds are cut by this relative margin to absorb floating-point rounding
+LB_ROUNDING = 1e-12
 
 
 def table_arrays(t: PolytopeTable) -> tuple:
@@ -425,7 +427,7 @@ def pairwise_element(elem, tab, atol, rtol, X_out):
         else:
             for j in range(phi):
                 project(c, elem[j], tab, X[j], M)
-    return phi * best_lb, phi * best_ub
+    return phi * best_lb * (1.0 - LB_ROUNDING), phi * best_ub
 
 
 @njit(cache=True)

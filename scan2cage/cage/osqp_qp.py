@@ -20,7 +20,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from scan2cage.cage.kernels import project, table_arrays
+from scan2cage.cage.kernels import LB_ROUNDING, project, table_arrays
 from scan2cage.cage.table import PolytopeTable
 
 __all__ = ["OsqpBackend"]
@@ -121,7 +121,7 @@ class OsqpBackend:
                 res = self._setup(elem, **extra).solve(raise_error=False)
             if res.info.status_val == _SOLVED:
                 x = res.x.reshape(self.phi, self.eta)
-                lb[i] = max(self._lower_bound(elem, x), fallback[i], 0.0)
+                lb[i] = max(self._lower_bound(elem, x) * (1.0 - LB_ROUNDING), fallback[i], 0.0)
                 self.solved += 1
             else:
                 x = np.tile(self.table.center[elem].mean(axis=0), (self.phi, 1))

@@ -21,7 +21,7 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.cage.cagemap import CagingSet
 
-__all__ = ["draw_family", "plot_caging_sets"]
+__all__ = ["draw_family", "draw_formation", "plot_caging_sets"]
 
 MAX_PANELS = 30
 
@@ -38,10 +38,17 @@ def draw_family(ax, inner: BaseGeometry, outer: BaseGeometry | None) -> None:
             ax.plot(xy[:, 0], xy[:, 1], color="black", lw=1.0, ls=":", zorder=2)
 
 
-def _draw_formation(ax, rep: np.ndarray, color: str) -> None:
+def draw_formation(ax, rep: np.ndarray, color: str, size: float) -> None:
+    """Fingers as dots joined in order; fingers at one spot are labelled ×k."""
     ring = np.vstack([rep, rep[:1]]) if len(rep) > 2 else rep
     ax.plot(ring[:, 0], ring[:, 1], color=color, lw=0.8, alpha=0.6, zorder=3)
     ax.scatter(rep[:, 0], rep[:, 1], s=22, color=color, edgecolor="black", lw=0.5, zorder=4)
+    spots, counts = np.unique(np.round(rep / (1e-6 * size)), axis=0, return_counts=True)
+    for spot, count in zip(spots, counts, strict=True):
+        if count > 1:
+            x, y = spot * 1e-6 * size
+            ax.annotate(f"×{count}", (x, y), xytext=(4, 4), textcoords="offset points",
+                        fontsize=7, zorder=5)
 
 
 def plot_caging_sets(
@@ -74,7 +81,7 @@ def plot_caging_sets(
             continue
         s = shown[k]
         draw_family(ax, inner, outer)
-        _draw_formation(ax, s.representative, "tab:blue")
+        draw_formation(ax, s.representative, "tab:blue", size)
         bar = math.sqrt(max(s.margin, 0.0)) * bar_scale
         x_bar = hi[0] + 0.6 * pad
         ax.plot([x_bar, x_bar], [lo[1], lo[1] + bar], color="red", lw=3, solid_capstyle="butt")
