@@ -80,6 +80,104 @@ def _add_query(sub) -> None:
     p.set_defaults(run=_run_query)
 
 
+def _box(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"BOX must be comma-separated numbers, got {text!r}") \
+            from exc
+    if len(values) not in (4, 6):
+        raise argparse.ArgumentTypeError(f"BOX needs 4 numbers (2D: xmin,ymin,xmax,ymax) or 6 "
+                                         f"(3D: xmin,ymin,zmin,xmax,ymax,zmax), got {len(values)}")
+    return values
+
+
+def add_assumption_flags(p: argparse.ArgumentParser) -> None:
+    """The sensor/shape assumptions of the bounds (all reported in bounds.json)."""
+    from scan2cage.perception.assumptions import SensorAssumptions
+
+    d = SensorAssumptions()
+    g = p.add_argument_group("assumptions the bounds rest on (metres, radians)")
+    g.add_argument("--range-noise", type=float, default=d.range_noise, metavar="EPS",
+                   help=f"bound ε on every range error (default {d.range_noise})")
+    g.add_argument("--min-thickness", type=float, default=d.min_thickness, metavar="T",
+                   help=f"walls are at least T thick, T > 2ε (default {d.min_thickness})")
+    g.add_argument("--min-feature-radius", type=float, default=d.min_feature_radius,
+                   metavar="R", help="convex parts curve with radius ≥ R, no sharp corners "
+                   f"(default {d.min_feature_radius})")
+    g.add_argument("--neighbour-gap", type=float, default=d.neighbour_gap, metavar="G",
+                   help="largest distance between neighbouring returns that still counts as "
+                   f"one surface (default {d.neighbour_gap})")
+    g.add_argument("--pose-error-translation", type=float, default=d.pose_error_translation,
+                   metavar="M", help="bound on the logged sensor position's error")
+    g.add_argument("--pose-error-rotation", type=float, default=d.pose_error_rotation,
+                   metavar="RAD", help="bound on the logged sensor orientation's error")
+    g.add_argument("--no-return-is-free", action="store_true",
+                   help="a ray without a return proves its whole range free (default: it "
+                   "carves nothing)")
+    g.add_argument("--voxel-size", type=float, default=d.voxel_size, metavar="V",
+                   help=f"3D voxel edge (default {d.voxel_size})")
+
+
+def assumptions_from(args: argparse.Namespace):
+    """SensorAssumptions from the flags of ``add_assumption_flags``."""
+    from scan2cage.perception.assumptions import SensorAssumptions
+
+    return SensorAssumptions(
+        range_noise=args.range_noise, min_thickness=args.min_thickness,
+        min_feature_radius=args.min_feature_radius, neighbour_gap=args.neighbour_gap,
+        pose_error_translation=args.pose_error_translation,
+        pose_error_rotation=args.pose_error_rotation, no_return_is_free=args.no_return_is_free,
+        voxel_size=args.voxel_size)
+
+
+def _add_bounds(sub) -> None:
+    p = sub.add_parser(
+        "bounds",
+        help="sound inner/outer bounds of the object seen in a recorded log",
+        description="Read a recorded log (MCAP, ROS 1 or ROS 2: LaserScan → 2D; PointCloud2 or "
+        "depth Image with CameraInfo → 3D; poses from /tf and /tf_static) and write P⁻ "
+        "(certainly object) and P⁺ (not proven free) inside the region of interest: "
+        "inner/outer.geojson (2D) or inner/outer.ply (3D), bounds.json (assumptions, "
+        "measures, messages used and skipped) and bounds.png. Nothing is written on failure.",
+    )
+    p.add_argument("log", type=Path, help="the recording (.mcap)")
+    p.add_argument("-o", "--output", required=True, type=Path, help="output directory")
+    p.add_argument("--roi", type=_box, metavar="BOX", help="region of interest in the fixed "
+                   "frame, metres: xmin,ymin,xmax,ymax (2D) or xmin,ymin,zmin,xmax,ymax,zmax (3D); "
+                   "default: the log's scan2cage.scene metadata")
+    p.add_argument("--fixed-frame", help="frame the bounds are expressed in (default: the log's "
+                   "scene metadata, else the root of the TF tree)")
+    p.add_argument("--topic", action="append", dest="topics", metavar="TOPIC",
+                   help="read only this range topic (repeatable; default: every topic of a "
+                   "supported type)")
+    p.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
+                   "height in the fixed frame (a table top under the object)")
+    p.add_argument("--max-range", type=float, default=float("inf"), help="reach of PointCloud2 "
+                   "sensors, which do not record it (default: unlimited)")
+    add_assumption_flags(p)
+    p.set_defaults(run=_run_bounds)
+
+
+def _run_bounds(args: argparse.Namespace) -> int:
+    from scan2cage.perception.pipeline import compute_bounds, write_bounds
+
+    bounds = compute_bounds(args.log, roi=args.roi, fixed_frame=args.fixed_frame,
+                            assumptions=assumptions_from(args), topics=args.topics,
+                            z_cut=args.z_cut, max_range=args.max_range,
+                            progress=sys.stderr.isatty())
+    out = write_bounds(bounds, args.output)
+    ingest = bounds.stats.get("ingest", {})
+    skipped = ingest.get("messages_skipped_total", 0)
+    print(f"{bounds.dimension}D bounds of {args.log} written to {out}/ "
+          f"({ingest.get('messages_used_total', '?')} messages used, {skipped} skipped)")
+    for reason, count in sorted(ingest.get("skipped", {}).items()):
+        print(f"  skipped {count}: {reason}")
+    if ingest.get("damage"):
+        print(f"  warning: the log is damaged: {ingest['damage']}")
+    return 0
+
+
 def _run_cage(args: argparse.Namespace) -> int:
     from scan2cage.api import cage, load_family
     from scan2cage.cage.solver import SolverOptions
@@ -161,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scan2cage", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_bounds(sub)
     _add_cage(sub)
     _add_query(sub)
     return parser
