@@ -21,16 +21,7 @@ from scan2cage.geometry.convex_partition import convex_partition, triangulate
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.polytope import ConvexPolytope
 
-__all__ = ["build_planar_complex", "padded_box"]
-
-
-def padded_box(family: ShapeFamily, margin: float) -> np.ndarray:
-    """P⁺'s bounding box grown by ``margin`` × its longest side (any margin > 0 is exact)."""
-    if not margin > 0:
-        raise InvalidGeometry(f"box margin must be positive, got {margin}")
-    lo, hi = family.bounding_box()
-    pad = margin * float(np.max(hi - lo))
-    return np.stack([lo - pad, hi + pad])
+__all__ = ["build_planar_complex"]
 
 
 def build_planar_complex(family: ShapeFamily, margin: float = 0.15) -> CellComplex:
@@ -38,7 +29,7 @@ def build_planar_complex(family: ShapeFamily, margin: float = 0.15) -> CellCompl
     if family.dimension != 2:
         raise InvalidGeometry(f"the planar complex needs a 2D family, got {family.dimension}D")
     inner, outer = family.inner_shape, family.outer_shape
-    box = padded_box(family, margin)
+    box = family.padded_box(margin)
     box_poly = shapely_box(*box[0], *box[1])
     lines = shapely.union_all([box_poly.boundary, inner.boundary, outer.boundary])
     faces = shapely.get_parts(shapely.polygonize(shapely.get_parts(lines)))

@@ -48,3 +48,14 @@ class ShapeFamily:
         """(2, η) corners of the box around P⁺."""
         pts = np.vstack([p.vertices for p in self.outer])
         return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
+    def padded_box(self, margin: float) -> np.ndarray:
+        """The box B: P⁺'s bounding box grown by ``margin`` × its longest side.
+
+        Any margin > 0 gives the same caging answer (DESIGN.md fact 1).
+        """
+        if not margin > 0:
+            raise InvalidGeometry(f"box margin must be positive, got {margin}")
+        lo, hi = self.bounding_box()
+        pad = margin * float(np.max(hi - lo))
+        return np.stack([lo - pad, hi + pad])

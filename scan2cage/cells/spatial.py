@@ -1,0 +1,283 @@
+"""The 3D cell complex: the box minus P⁻ cut into convex cells along P⁻ and P⁺ facets.
+
+A binary space partition (an autopartition): a region is split by the plane
+of a piece facet that cuts it, using only pieces whose interior meets the
+region, until the region lies in a P⁻ piece (dropped) or meets no P⁻ piece
+and lies in a P⁺ piece or meets none (a cell, labelled inside or outside
+P⁺). So each cell is wholly inside or outside P⁺ and no cell enters P⁻. The
+plane chosen is the one that cuts the fewest other pieces. Neighbouring cells
+with the same label whose union is convex are then merged (the solver's work
+grows as cells^φ). Shared facets are the intersections of opposite,
+coincident cell facets. Geometric decisions are made to ``REL_TOL`` × the
+box's size.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from scan2cage.cage.complex import CellComplex
+from scan2cage.errors import InvalidGeometry
+from scan2cage.geometry.family import ShapeFamily
+from scan2cage.geometry.polyhedron import (
+    Polyhedron,
+    box_polyhedron,
+    face_polygon,
+    polyhedron_volume,
+    split_polyhedron,
+    to_convex_polytope,
+)
+from scan2cage.geometry.polytope import ConvexPolytope
+
+__all__ = ["REL_TOL", "build_spatial_complex", "shared_facets"]
+
+REL_TOL = 1e-9
+_IN, _OUT = -1, -2
+
+
+def build_spatial_complex(family: ShapeFamily, margin: float = 0.15, *,
+                          merge: bool = True) -> CellComplex:
+    """Convex cells of box \\ P⁻ for a 3D family (see module docstring).
+
+    ``margin`` × P⁺'s longest side pads the box (any margin > 0 gives the same d*).
+
+    >>> cube = (ConvexPolytope.from_points(np.array([[x, y, z] for x in (0, 1)
+    ...                                              for y in (0, 1) for z in (0, 1.0)])),)
+    >>> cx = build_spatial_complex(ShapeFamily(3, cube, cube))
+    >>> cx.n_cells, cx.n_facets, bool(cx.inside_outer.any())
+    (6, 12, False)
+    """
+    if family.dimension != 3:
+        raise InvalidGeometry(f"the spatial complex needs a 3D family, got {family.dimension}D")
+    box = family.padded_box(margin)
+    tol = REL_TOL * float(np.max(box[1] - box[0]))
+    inner = [_as_polyhedron(p) for p in family.inner]
+    outer = [_as_polyhedron(p) for p in family.outer]
+    cells, inside = _partition(box_polyhedron(box[0], box[1]), inner, outer, tol)
+    if merge:
+        cells, inside = _merge(cells, inside, tol)
+    facet_cells, facet_vertices = shared_facets(cells, tol)
+    return CellComplex(3, tuple(to_convex_polytope(c) for c in cells), np.array(inside, dtype=bool),
+                       facet_cells, facet_vertices, box)
+
+
+def _as_polyhedron(p: ConvexPolytope) -> Polyhedron:
+    return Polyhedron(np.asarray(p.A, dtype=float), np.asarray(p.b, dtype=float),
+                      np.asarray(p.vertices, dtype=float))
+
+
+def _relation(region: Polyhedron, piece: Polyhedron, tol: float) -> int | np.ndarray:
+    """_OUT (interiors disjoint), _IN (region inside piece) or the piece planes cutting it."""
+    side = region.vertices @ piece.normals.T - piece.offsets
+    lo, hi = side.min(axis=0), side.max(axis=0)
+    if (lo >= -tol).any():
+        return _OUT
+    if (hi <= tol).all():
+        return _IN
+    if ((piece.vertices @ region.normals.T - region.offsets).min(axis=0) >= -tol).any():
+        return _OUT
+    return np.nonzero(hi > tol)[0]
+
+
+def _partition(box: Polyhedron, inner: list[Polyhedron], outer: list[Polyhedron],
+               tol: float) -> tuple[list[Polyhedron], list[bool]]:
+    """BSP leaves outside P⁻ and whether each is inside P⁺ (module docstring)."""
+    areas = {id(p): np.array([_facet_area(p, f, tol) for f in range(len(p.offsets))])
+             for p in inner + outer}
+    cells: list[Polyhedron] = []
+    inside: list[bool] = []
+    # (region, live P⁻ pieces, live P⁺ pieces, region known to be inside P⁺)
+    stack = [(box, list(range(len(inner))), list(range(len(outer))), False)]
+    while stack:
+        region, inner_ids, outer_ids, in_outer = stack.pop()
+        inner_live, inner_cuts = _live(region, inner, inner_ids, tol)
+        if inner_live is None:
+            continue  # inside a P⁻ piece
+        outer_live, outer_cuts = ([], []) if in_outer else _live(region, outer, outer_ids, tol)
+        if outer_live is None:
+            in_outer, outer_live, outer_cuts = True, [], []
+        if not inner_cuts and not outer_cuts:
+            cells.append(region)
+            inside.append(in_outer)
+            continue
+        # settle P⁺ first: P⁻ planes then only cut regions already inside P⁺
+        others = [q for q, _ in inner_cuts] if outer_cuts else []
+        normal, offset = _choose_plane(outer_cuts or inner_cuts, others, areas, tol)
+        for half in split_polyhedron(region, normal, offset, tol):
+            if half is not None:
+                stack.append((half, inner_live, outer_live, in_outer))
+    return cells, inside
+
+
+def _facet_area(poly: Polyhedron, f: int, tol: float) -> float:
+    ring = face_polygon(poly, f, tol)
+    return float(np.linalg.norm(np.cross(ring - ring[0], np.roll(ring, -1, axis=0) - ring[0])
+                                .sum(axis=0)) / 2)
+
+
+def _live(region: Polyhedron, pieces: list[Polyhedron], ids: list[int], tol: float):
+    """The pieces whose interior meets ``region`` and their planes that cut it, or
+    (None, None) when ``region`` lies inside one of them."""
+    live, cuts = [], []
+    for i in ids:
+        rel = _relation(region, pieces[i], tol)
+        if isinstance(rel, int):
+            if rel == _IN:
+                return None, None
+            continue
+        live.append(i)
+        cuts.append((pieces[i], rel))
+    return live, cuts
+
+
+def _choose_plane(cuts: list[tuple[Polyhedron, np.ndarray]], others: list[Polyhedron],
+                  areas: dict[int, np.ndarray], tol: float) -> tuple[np.ndarray, float]:
+    """The cutting plane that splits the fewest other live pieces (``others`` count too),
+    the largest facet among those."""
+    normals = np.vstack([piece.normals[f] for piece, f in cuts])
+    offsets = np.concatenate([piece.offsets[f] for piece, f in cuts])
+    area = np.concatenate([areas[id(piece)][f] for piece, f in cuts])
+    owner = np.repeat(np.arange(len(cuts)), [len(f) for _, f in cuts])
+    split = np.zeros(len(offsets), dtype=np.int64)
+    for k, q in enumerate([q for q, _ in cuts] + others):
+        d = q.vertices @ normals.T - offsets
+        split += ((d.min(axis=0) < -tol) & (d.max(axis=0) > tol) & (owner != k))
+    best = np.lexsort((-area, split))[0]
+    return normals[best], float(offsets[best])
+
+
+def _merge(cells: list[Polyhedron], inside: list[bool], tol: float
+           ) -> tuple[list[Polyhedron], list[bool]]:
+    """Greedily merge neighbouring cells with the same label whose union is convex."""
+    pairs, _ = shared_facets(cells, tol)
+    neighbours: dict[int, set[int]] = {i: set() for i in range(len(cells))}
+    for a, b in pairs:
+        neighbours[int(a)].add(int(b))
+        neighbours[int(b)].add(int(a))
+    alive = dict(enumerate(cells))
+    volume = {i: polyhedron_volume(c, tol) for i, c in alive.items()}
+    changed = True
+    while changed:
+        changed = False
+        for a in sorted(alive, key=lambda i: -volume[i]):
+            if a not in alive:
+                continue
+            for b in sorted(neighbours[a], key=lambda i: -volume[i]):
+                if inside[b] != inside[a]:
+                    continue
+                union = _convex_union(alive[a], alive[b], volume[a] + volume[b], tol)
+                if union is None:
+                    continue
+                alive[a], volume[a] = union, volume[a] + volume[b]
+                del alive[b]
+                for c in neighbours.pop(b):
+                    neighbours[c].discard(b)
+                    if c != a:
+                        neighbours[c].add(a)
+                        neighbours[a].add(c)
+                neighbours[a].discard(a)
+                changed = True
+    keep = sorted(alive)
+    return [alive[i] for i in keep], [inside[i] for i in keep]
+
+
+def _convex_union(a: Polyhedron, b: Polyhedron, volume: float, tol: float) -> Polyhedron | None:
+    """a ∪ b as one polyhedron when it is convex, else None.
+
+    Q, the intersection of the planes of a and b that hold for both, contains a ∪ b; the
+    union is convex iff Q's part on a's side of their common plane lies in a and the rest
+    in b (convex parts: their vertices decide).
+    """
+    points = np.vstack([a.vertices, b.vertices])
+    try:
+        if ConvexHull(points).volume > volume * (1 + 1e-6):
+            return None  # clearly not convex
+    except QhullError:
+        return None
+    common = np.nonzero((np.abs(a.normals[:, None] + b.normals[None]).max(axis=2) < 1e-9)
+                        & (np.abs(a.offsets[:, None] + b.offsets[None]) <= tol))[0]
+    if len(common) == 0:
+        return None
+    normals = np.vstack([a.normals, b.normals])
+    offsets = np.concatenate([a.offsets, b.offsets])
+    valid = (points @ normals.T - offsets).max(axis=0) <= tol
+    pad = 1e3 * tol
+    region: Polyhedron | None = box_polyhedron(points.min(axis=0) - pad, points.max(axis=0) + pad)
+    for n, c in zip(normals[valid], offsets[valid], strict=True):
+        region, _ = split_polyhedron(region, n, float(c), tol)
+        if region is None:
+            return None
+    if (np.abs(region.vertices[:, None, :] - (points.min(axis=0) - pad)) <= tol).any() or (
+            np.abs(region.vertices[:, None, :] - (points.max(axis=0) + pad)) <= tol).any():
+        return None  # Q reaches the padding box: unbounded by the valid planes
+    f = common[0]
+    below, above = split_polyhedron(region, a.normals[f], float(a.offsets[f]), tol)
+    for part, cell in ((below, a), (above, b)):
+        if part is None or (part.vertices @ cell.normals.T - cell.offsets).max() > 10 * tol:
+            return None
+    return region
+
+
+def shared_facets(cells: list[Polyhedron], tol: float) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """Pairs of cells (a < b) that share a facet of positive area, and that facet's vertices.
+
+    >>> halves = [box_polyhedron([0, 0, 0], [1, 1, 1]), box_polyhedron([1, 0, 0], [2, 1, 1]),
+    ...           box_polyhedron([0, 0, 1], [1, 1, 2])]
+    >>> pairs, polygons = shared_facets(halves, 1e-9)
+    >>> pairs.tolist(), [len(p) for p in polygons]
+    ([[0, 1], [0, 2]], [4, 4])
+
+    Two convex cells with disjoint interiors touch in positive area only within a plane
+    that carries a facet of each, with opposite normals; the shared polygon is the
+    intersection of those two facets.
+    """
+    lo = np.array([c.vertices.min(axis=0) for c in cells])
+    hi = np.array([c.vertices.max(axis=0) for c in cells])
+    overlap = np.all((lo[:, None] <= hi[None] + tol) & (lo[None] <= hi[:, None] + tol), axis=2)
+    ia, ib = np.nonzero(np.triu(overlap, 1))
+    pairs, polygons = [], []
+    for a, b in zip(ia.tolist(), ib.tolist(), strict=True):
+        poly = _shared_polygon(cells[a], cells[b], tol)
+        if poly is not None:
+            pairs.append((a, b))
+            polygons.append(poly)
+    return np.array(pairs, dtype=np.int64).reshape(-1, 2), tuple(polygons)
+
+
+def _shared_polygon(a: Polyhedron, b: Polyhedron, tol: float) -> np.ndarray | None:
+    """a's facet on a plane b has facing the other way, clipped to b (None if no area)."""
+    opposite = np.abs(a.normals[:, None] + b.normals[None]).max(axis=2) < 1e-9
+    opposite &= np.abs(a.offsets[:, None] + b.offsets[None]) <= tol
+    for fa, fb in zip(*np.nonzero(opposite), strict=True):
+        others = np.arange(len(b.offsets)) != fb
+        ring = _clip_ring(face_polygon(a, fa, tol), b.normals[others], b.offsets[others], tol)
+        if len(ring) < 3:
+            continue
+        area = np.linalg.norm(np.cross(ring - ring[0], np.roll(ring, -1, axis=0) - ring[0])
+                              .sum(axis=0)) / 2
+        perimeter = np.linalg.norm(ring - np.roll(ring, -1, axis=0), axis=1).sum()
+        if area > tol * perimeter:
+            return ring
+    return None
+
+
+def _clip_ring(ring: np.ndarray, normals: np.ndarray, offsets: np.ndarray, tol: float
+               ) -> np.ndarray:
+    """A convex polygon (ordered 3D points) clipped to {normals @ x <= offsets}
+    (Sutherland–Hodgman; points within ``tol`` of a plane are kept)."""
+    for n, c in zip(normals, offsets, strict=True):
+        d = ring @ n - c
+        if d.max() <= tol:
+            continue
+        if d.min() > tol or len(ring) == 0:
+            return ring[:0]
+        out = []
+        for i in range(len(ring)):
+            j = (i + 1) % len(ring)
+            if d[i] <= tol:
+                out.append(ring[i])
+            if (d[i] < -tol and d[j] > tol) or (d[i] > tol and d[j] < -tol):
+                out.append(ring[i] + d[i] / (d[i] - d[j]) * (ring[j] - ring[i]))
+        ring = np.array(out)
+    return ring

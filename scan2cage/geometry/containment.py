@@ -1,0 +1,166 @@
+"""Exact relations between a closed triangle mesh and convex polyhedra.
+
+Two facts make containment provable without sampling:
+
+* a convex polyhedron K lies inside the solid M bounded by a closed mesh iff
+  no mesh triangle meets the interior of K and one interior point of K is in
+  M (the interior of K is connected and does not cross ∂M);
+* for a convex C, every extreme point of M ∩ C is a vertex of a mesh triangle
+  clipped to C or a vertex of C inside M, so the hull of those points is
+  exactly hull(M ∩ C).
+
+Triangles are clipped against the planes of K with Sutherland–Hodgman (numba);
+points are located by their winding number, which stays near 0 or 1 unless a
+point is within rounding of the surface.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from scan2cage.geometry.polyhedron import Polyhedron
+
+__all__ = [
+    "clip_triangles",
+    "polyhedron_in_solid",
+    "solid_hull_points",
+    "triangles_meeting",
+    "winding_numbers",
+]
+
+
+def winding_numbers(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Winding number of each point w.r.t. the closed, outward-oriented triangles (t, 3, 3).
+
+    1 inside, 0 outside (Van Oosterom–Strackee solid angles, summed).
+
+    >>> import trimesh
+    >>> cube = trimesh.creation.box()
+    >>> np.round(winding_numbers(cube.triangles, np.array([[0, 0, 0], [2, 0, 0.0]])), 6)
+    array([1., 0.])
+    """
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    out = np.empty(len(points))
+    chunk = max(1, 250_000 // max(len(triangles), 1))
+    for s in range(0, len(points), chunk):
+        rel = triangles[None, :, :, :] - points[s : s + chunk, None, None, :]
+        a, b, c = rel[:, :, 0], rel[:, :, 1], rel[:, :, 2]
+        la, lb, lc = (np.linalg.norm(v, axis=-1) for v in (a, b, c))
+        det = np.einsum("ptk,ptk->pt", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("ptk,ptk->pt", a, b) * lc
+               + np.einsum("ptk,ptk->pt", a, c) * lb + np.einsum("ptk,ptk->pt", b, c) * la)
+        out[s : s + chunk] = np.arctan2(det, den).sum(axis=1) / (2 * np.pi)
+    return out
+
+
+@numba.njit(cache=True)
+def _clip_kernel(tris, normals, offsets):  # pragma: no cover - compiled
+    n, m = tris.shape[0], normals.shape[0]
+    cap = 3 + m
+    out = np.zeros((n, cap, 3))
+    counts = np.zeros(n, dtype=np.int64)
+    cur = np.zeros((cap, 3))
+    nxt = np.zeros((cap, 3))
+    for t in range(n):
+        k = 3
+        for i in range(3):
+            cur[i] = tris[t, i]
+        for p in range(m):
+            if k == 0:
+                break
+            nk = 0
+            for i in range(k):
+                a = cur[i]
+                b = cur[(i + 1) % k]
+                da = normals[p, 0] * a[0] + normals[p, 1] * a[1] + normals[p, 2] * a[2] - offsets[p]
+                db = normals[p, 0] * b[0] + normals[p, 1] * b[1] + normals[p, 2] * b[2] - offsets[p]
+                if da <= 0.0:
+                    nxt[nk] = a
+                    nk += 1
+                if (da < 0.0 < db) or (db < 0.0 < da):
+                    s = da / (da - db)
+                    nxt[nk] = a + s * (b - a)
+                    nk += 1
+            k = nk
+            for i in range(k):
+                cur[i] = nxt[i]
+        counts[t] = k
+        for i in range(k):
+            out[t, i] = cur[i]
+    return out, counts
+
+
+def clip_triangles(
+    triangles: np.ndarray, normals: np.ndarray, offsets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each triangle ∩ {normals @ x <= offsets}: polygon vertices (t, 3 + m, 3) and their counts.
+
+    >>> pts, k = clip_triangles(np.array([[[0, 0, 0], [2, 0, 0], [0, 2, 0.0]]]),
+    ...                         np.array([[1.0, 0, 0]]), np.array([1.0]))
+    >>> int(k[0])
+    4
+    """
+    tris = np.ascontiguousarray(triangles, dtype=float).reshape(-1, 3, 3)
+    return _clip_kernel(tris, np.ascontiguousarray(normals, dtype=float),
+                        np.ascontiguousarray(offsets, dtype=float))
+
+
+def triangles_meeting(triangles: np.ndarray, poly: Polyhedron, grow: float) -> np.ndarray:
+    """Indices of the triangles that meet ``poly`` grown by ``grow`` (its planes moved out).
+
+    Cheap rejections first (a triangle wholly beyond one plane), then exact clipping.
+
+    >>> from scan2cage.geometry.polyhedron import box_polyhedron
+    >>> tris = np.array([[[0.5, 0.5, 2], [3, 0.5, 2], [0.5, 3, 2.0]],    # above the box
+    ...                  [[0.5, 0.5, 0.5], [3, 0.5, 0.5], [0.5, 3, 0.5]]])  # through it
+    >>> triangles_meeting(tris, box_polyhedron(np.zeros(3), np.ones(3)), 0.0).tolist()
+    [1]
+    """
+    offsets = poly.offsets + grow
+    side = np.einsum("tvk,fk->tvf", triangles, poly.normals) - offsets  # (t, 3, F)
+    candidates = np.nonzero(~(side.min(axis=1) > 0).any(axis=1))[0]
+    if len(candidates) == 0:
+        return candidates
+    _, counts = clip_triangles(triangles[candidates], poly.normals, offsets)
+    return candidates[counts > 0]
+
+
+def polyhedron_in_solid(triangles: np.ndarray, poly: Polyhedron, margin: float) -> bool:
+    """Proof that ``poly`` lies in the solid: no triangle meets it grown by ``margin``, and its
+    centroid is inside. ``margin`` (≫ rounding) keeps the answer robust.
+
+    >>> import trimesh
+    >>> from scan2cage.geometry.polyhedron import box_polyhedron
+    >>> cube = np.asarray(trimesh.creation.box().triangles)  # [-0.5, 0.5]³
+    >>> polyhedron_in_solid(cube, box_polyhedron(np.full(3, -0.4), np.full(3, 0.4)), 1e-6)
+    True
+    >>> polyhedron_in_solid(cube, box_polyhedron(np.full(3, -0.4), np.full(3, 0.6)), 1e-6)
+    False
+    """
+    if len(triangles_meeting(triangles, poly, margin)):
+        return False
+    return bool(winding_numbers(triangles, poly.centroid()[None])[0] > 0.5)
+
+
+def solid_hull_points(triangles: np.ndarray, poly: Polyhedron) -> np.ndarray:
+    """Points whose convex hull is hull(solid ∩ poly): clipped triangle vertices and the
+    vertices of ``poly`` inside the solid (see module docstring). Empty when they do not meet.
+
+    A vertex counts as inside unless its winding number is clearly 0, so rounding only
+    ever adds points (a larger hull).
+
+    >>> import trimesh
+    >>> from scan2cage.geometry.polyhedron import box_polyhedron
+    >>> cube = np.asarray(trimesh.creation.box().triangles)  # [-0.5, 0.5]³
+    >>> pts = solid_hull_points(cube, box_polyhedron(np.zeros(3), np.ones(3)))
+    >>> pts.min(axis=0).tolist(), pts.max(axis=0).tolist()
+    ([0.0, 0.0, 0.0], [0.5, 0.5, 0.5])
+    """
+    side = np.einsum("tvk,fk->tvf", triangles, poly.normals) - poly.offsets
+    candidates = np.nonzero(~(side.min(axis=1) > 0).any(axis=1))[0]
+    pts, counts = clip_triangles(triangles[candidates], poly.normals, poly.offsets)
+    mask = np.arange(pts.shape[1])[None, :] < counts[:, None]
+    clipped = pts[mask]
+    inside = poly.vertices[winding_numbers(triangles, poly.vertices) > 0.25]
+    return np.vstack([clipped, inside])

@@ -1,0 +1,447 @@
+"""3D shape families from meshes: CoACD convex pieces, made sound in the right direction.
+
+CoACD splits a mesh into nearly convex parts; their hulls neither contain the
+mesh exactly (CoACD works in rounded, normalised coordinates: gaps of ~1e-4
+of the size were seen) nor lie inside it (a hull bridges every concavity of
+its part). So:
+
+Both bounds start from each part's hull cut down to at most ``max_facets``
+planes: the hull's bounding box, then the hull planes that cut off most
+(``circumscribed``; it contains the part).
+
+* **P⁺** (outer): those polyhedra, every plane moved out by the margin.
+  Containment of the mesh is then *proved*: the working box minus the
+  pieces is cut into convex leftovers, and for each leftover C the exact
+  hull of mesh ∩ C is found (``containment.solid_hull_points``); when no
+  single piece holds it, the piece it costs least volume to grow moves
+  planes out to take it (or the gap becomes a piece of its own), until no
+  leftover holds mesh outside one piece.
+* **P⁻** (inner): while a mesh triangle meets the polyhedron grown by the
+  margin, the triangle reaching deepest is cut off, by moving one of the
+  polyhedron's planes in or by the triangle's own plane (facets allowing),
+  whichever keeps most of the solid (judged on random anchor points, which
+  only steer). It ends with no triangle near it and its centroid inside: a
+  proof that it lies in the mesh (``containment.polyhedron_in_solid``).
+
+For an exactly known shape (one mesh), P⁻ and P⁺ are the inner and outer
+simplifications of the same mesh: the family brackets the shape between
+convex pieces inside and outside it, and ``ShapeFamily.exact`` is False.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from importlib.metadata import version
+from pathlib import Path
+
+import coacd
+import manifold3d
+import numpy as np
+import trimesh
+
+from scan2cage.errors import InvalidGeometry, InvalidInput
+from scan2cage.geometry.containment import (
+    clip_triangles,
+    polyhedron_in_solid,
+    solid_hull_points,
+    triangles_meeting,
+    winding_numbers,
+)
+from scan2cage.geometry.family import ShapeFamily
+from scan2cage.geometry.mesh import clean_mesh, read_mesh
+from scan2cage.geometry.polyhedron import (
+    Polyhedron,
+    box_polyhedron,
+    clip_polyhedron,
+    face_polygon,
+    hull_polyhedron,
+    polyhedron_volume,
+    split_polyhedron,
+    subtract_polyhedron,
+    to_convex_polytope,
+)
+
+__all__ = [
+    "SimplifyOptions",
+    "circumscribed",
+    "coacd_parts",
+    "family_from_meshes",
+    "inner_pieces",
+    "load_mesh_family",
+    "outer_pieces",
+    "union_volume",
+]
+
+REL_TOL = 1e-9  # geometric decisions, × the mesh's size
+
+
+@dataclass(frozen=True)
+class SimplifyOptions:
+    """How a mesh becomes convex pieces; lengths are fractions of the mesh's longest side.
+
+    ``threshold``, ``max_convex_hull`` and ``seed`` go to CoACD (concavity allowed in a
+    part, most parts). ``max_facets`` bounds each piece's facets and ``detail`` is the
+    smallest protrusion given a facet of its own (the cell count, hence the solver's
+    time, grows with facets). ``margin`` is the clearance both bounds keep from the
+    surface (robustness against rounding); ``max_grow`` the most a P⁺ plane moves out
+    to close a gap before the gap is bisected (see ``outer_pieces``).
+    """
+
+    threshold: float = 0.05
+    max_convex_hull: int = 8
+    seed: int = 0
+    max_facets: int = 12
+    detail: float = 2e-3
+    margin: float = 1e-6
+    max_grow: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not 0 < self.threshold <= 1:
+            raise InvalidInput(f"CoACD threshold must be in (0, 1], got {self.threshold}")
+        if self.max_convex_hull != -1 and self.max_convex_hull < 1:
+            raise InvalidInput(f"max_convex_hull must be -1 (no limit) or at least 1, got "
+                               f"{self.max_convex_hull}")
+        if self.max_facets < 6:
+            raise InvalidInput(f"max_facets must be at least 6, got {self.max_facets}")
+        for name in ("detail", "margin", "max_grow"):
+            if not 0 <= getattr(self, name) < 0.5:
+                raise InvalidInput(f"{name} must be a fraction in [0, 0.5) of the mesh's size, "
+                                   f"got {getattr(self, name)}")
+        if not self.margin > 0:
+            raise InvalidInput("margin must be positive (it absorbs rounding)")
+
+
+def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.ndarray], float]:
+    """CoACD's parts of a clean solid (their vertices) and the seconds it took.
+
+    The mesh is already manifold, so CoACD's remeshing pre-process is off.
+    """
+    coacd.set_log_level("error")
+    start = time.perf_counter()
+    parts = coacd.run_coacd(coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)),
+                            threshold=opts.threshold, max_convex_hull=opts.max_convex_hull,
+                            seed=opts.seed, preprocess_mode="off")
+    return [np.asarray(v, dtype=float) for v, _ in parts], time.perf_counter() - start
+
+
+def _working_box(mesh: trimesh.Trimesh) -> tuple[Polyhedron, float]:
+    lo, hi = mesh.bounds
+    scale = float(np.max(hi - lo))
+    return box_polyhedron(lo - 0.05 * scale, hi + 0.05 * scale), scale
+
+
+def _grown(base: Polyhedron, by: np.ndarray, box: Polyhedron, tol: float) -> Polyhedron:
+    grown = clip_polyhedron(box, base.normals, base.offsets + by, tol)
+    assert grown is not None  # it contains base, which is full-dimensional
+    return grown
+
+
+def circumscribed(hull: Polyhedron, max_facets: int, detail: float, box: Polyhedron,
+                  tol: float) -> Polyhedron:
+    """A polyhedron ⊇ ``hull`` with at most ``max_facets`` planes, all of them the hull's or
+    a bounding box's: from the box, repeatedly cut off the vertex farthest outside the hull
+    by the hull plane it violates most, while that is more than ``detail``. The box is the
+    axis-aligned one (pieces then share planes, which keeps cells few) unless starting from
+    the minimum-volume oriented box ends 5% smaller.
+
+    >>> ball = hull_polyhedron(trimesh.creation.icosphere(2).vertices)
+    >>> room = box_polyhedron(np.full(3, -2.0), np.full(3, 2.0))
+    >>> len(ball.offsets), len(circumscribed(ball, 12, 0.0, room, 1e-9).offsets)
+    (320, 12)
+    """
+    frame, _ = trimesh.bounds.oriented_bounds(hull.vertices)
+    best, best_volume = None, np.inf
+    for axes in (np.eye(3), frame[:3, :3] / np.linalg.norm(frame[:3, :3], axis=1, keepdims=True)):
+        normals = np.vstack([axes, -axes])
+        poly = clip_polyhedron(box, normals, (hull.vertices @ normals.T).max(axis=0), tol)
+        while poly is not None and len(poly.offsets) < max_facets:
+            excess = poly.vertices @ hull.normals.T - hull.offsets
+            v, f = np.unravel_index(np.argmax(excess), excess.shape)
+            if excess[v, f] <= max(detail, tol):
+                break
+            poly, _ = split_polyhedron(poly, hull.normals[f], hull.offsets[f], tol)
+        assert poly is not None  # every cut keeps the hull
+        if (volume := polyhedron_volume(poly, tol)) < 0.95 * best_volume:
+            best, best_volume = poly, volume
+    return best
+
+
+def outer_pieces(
+    mesh: trimesh.Trimesh, parts: list[np.ndarray], opts: SimplifyOptions
+) -> tuple[list[Polyhedron], dict]:
+    """Convex pieces whose union provably contains the solid ``mesh`` (module docstring).
+
+    Every plane is moved out by the margin; to close a gap, the planes of the piece it
+    costs least volume to grow move out by at most ``max_grow`` more; a wider gap is
+    bisected (slivers along several pieces come apart) and what still needs more is
+    taken by growing up to 50 × ``max_grow``; a gap farther from every piece gets a
+    piece of its own.
+
+    >>> cube = trimesh.creation.box()  # [-0.5, 0.5]³
+    >>> pieces, stats = outer_pieces(cube, [0.97 * cube.vertices], SimplifyOptions())
+    >>> len(pieces), stats["gap_pieces_added"], round(union_volume(pieces), 4)
+    (1, 0, 1.0)
+    >>> pieces, stats = outer_pieces(cube, [], SimplifyOptions())  # no part: one gap
+    >>> len(pieces), stats["gap_pieces_added"], round(union_volume(pieces), 4)
+    (1, 1, 1.0)
+    """
+    box, scale = _working_box(mesh)
+    tol, grow, detail = REL_TOL * scale, opts.margin * scale, opts.detail * scale
+    max_grow = opts.max_grow * scale
+    tris = np.asarray(mesh.triangles)
+    bases: list[Polyhedron] = []
+    for verts in parts:
+        try:
+            bases.append(circumscribed(hull_polyhedron(verts), opts.max_facets, detail, box, tol))
+        except InvalidGeometry:
+            continue  # a flat part: whatever it should cover is found as a gap below
+    moved = [np.full(len(b.offsets), grow) for b in bases]
+    areas = [_facet_areas(b, tol) for b in bases]
+    added = 0
+    rounds = 0
+    while rounds < 20:
+        rounds += 1
+        pieces = [_grown(b, m, box, tol) for b, m in zip(bases, moved, strict=True)]
+        gaps = [g for c in _leftovers(box, pieces, tol)
+                for g in _gaps(tris, c, bases, moved, tol, max_grow)]
+        if not gaps:
+            break
+        for pts in gaps:
+            fit = (_cheapest_growth(pts, bases, moved, areas, grow, max_grow)
+                   or _cheapest_growth(pts, bases, moved, areas, grow, 50 * max_grow))
+            if fit is not None:
+                moved[fit[0]] = fit[1]
+                continue
+            cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+            spread = (pts[:, None, :] + grow * cube[None]).reshape(-1, 3)
+            bases.append(circumscribed(hull_polyhedron(spread), opts.max_facets, detail, box, tol))
+            moved.append(np.full(len(bases[-1].offsets), grow))
+            areas.append(_facet_areas(bases[-1], tol))
+            added += 1
+    else:  # never seen; the hull of the whole mesh always contains it
+        bases = [circumscribed(hull_polyhedron(mesh.vertices), opts.max_facets, detail, box, tol)]
+        moved = [np.full(len(bases[0].offsets), grow)]
+    # coverage above was decided to tol: one more tol makes it exact
+    pieces = [_grown(b, m + tol, box, tol) for b, m in zip(bases, moved, strict=True)]
+    stats = {"pieces": len(pieces), "facets": [len(p.offsets) for p in pieces],
+             "gap_pieces_added": added, "coverage_rounds": rounds,
+             "largest_growth": float(max(m.max() for m in moved) / scale)}
+    return pieces, stats
+
+
+def _gaps(tris: np.ndarray, leftover: Polyhedron, bases: list[Polyhedron],
+          moved: list[np.ndarray], tol: float, max_grow: float, depth: int = 6) -> list[np.ndarray]:
+    """Point sets whose hulls cover mesh ∩ ``leftover`` not yet inside one piece.
+
+    A set no piece can take by growing at most ``max_grow`` but whose every point is near
+    some piece (slivers along several pieces, say) is bisected, up to ``depth`` times; a
+    set with a point far from every piece is returned whole, to become a piece of its own.
+    """
+    pts = solid_hull_points(tris, leftover)
+    if len(pts) == 0:
+        return []
+    # excess[i, p]: how far point p lies outside piece i
+    excess = np.array([(pts @ b.normals.T - b.offsets - m).max(axis=1)
+                       for b, m in zip(bases, moved, strict=True)]).reshape(-1, len(pts))
+    if len(bases) and excess.max(axis=1).min() <= tol:
+        return []
+    if (depth == 0 or not len(bases) or excess.max(axis=1).min() <= max_grow
+            or excess.min(axis=0).max() > 50 * max_grow):
+        return [pts]
+    axis = int(np.argmax(np.ptp(pts, axis=0)))
+    middle = 0.5 * (pts[:, axis].min() + pts[:, axis].max())
+    halves = split_polyhedron(leftover, np.eye(3)[axis], middle, tol)
+    return [g for h in halves if h is not None
+            for g in _gaps(tris, h, bases, moved, tol, max_grow, depth - 1)]
+
+
+def _cheapest_growth(pts: np.ndarray, bases: list[Polyhedron], moved: list[np.ndarray],
+                     areas: list[np.ndarray], grow: float, max_grow: float
+                     ) -> tuple[int, np.ndarray] | None:
+    """Among the pieces whose planes can take ``pts`` by moving out at most ``max_grow``,
+    the one that adds least volume (≈ facet area × distance moved), with its new shifts."""
+    best = None
+    for i, (b, m, a) in enumerate(zip(bases, moved, areas, strict=True)):
+        want = np.maximum(m, (pts @ b.normals.T - b.offsets).max(axis=0) + grow)
+        cost = float(a @ (want - m))
+        if (want - m).max() <= max_grow and (best is None or cost < best[0]):
+            best = (cost, i, want)
+    return None if best is None else (best[1], best[2])
+
+
+def _facet_areas(poly: Polyhedron, tol: float) -> np.ndarray:
+    areas = []
+    for f in range(len(poly.offsets)):
+        ring = face_polygon(poly, f, tol)
+        areas.append(np.linalg.norm(np.cross(ring - ring[0], np.roll(ring, -1, axis=0) - ring[0])
+                                    .sum(axis=0)) / 2)
+    return np.array(areas)
+
+
+def _leftovers(region: Polyhedron, pieces: list[Polyhedron], tol: float) -> list[Polyhedron]:
+    """``region`` minus the union of ``pieces``, as convex pieces."""
+    rest = [region]
+    for piece in pieces:
+        rest = [q for r in rest for q in subtract_polyhedron(r, piece, tol)]
+    return rest
+
+
+def inner_pieces(
+    mesh: trimesh.Trimesh, parts: list[np.ndarray], opts: SimplifyOptions
+) -> tuple[list[Polyhedron], dict]:
+    """Convex pieces each provably inside the solid ``mesh`` (module docstring), keeping the
+    margin as clearance from the surface.
+
+    >>> cube = trimesh.creation.box()  # [-0.5, 0.5]³; one part twice its size
+    >>> pieces, _ = inner_pieces(cube, [2 * cube.vertices], SimplifyOptions())
+    >>> round(union_volume(pieces), 4)
+    1.0
+    """
+    box, scale = _working_box(mesh)
+    tol, clearance, detail = REL_TOL * scale, opts.margin * scale, opts.detail * scale
+    tris = np.asarray(mesh.triangles)
+    rng = np.random.default_rng(opts.seed)
+    pieces, cuts, dropped = [], 0, 0
+    for verts in parts:
+        try:
+            piece: Polyhedron | None = circumscribed(hull_polyhedron(verts), opts.max_facets,
+                                                     detail, box, tol)
+        except InvalidGeometry:
+            continue
+        anchors = _anchors(tris, piece, rng)
+        while piece is not None:
+            bad = triangles_meeting(tris, piece, clearance)
+            if len(bad) == 0:
+                break
+            piece = _exclude(piece, tris[bad], mesh.face_normals[bad], anchors, clearance,
+                             opts.max_facets, tol)
+            cuts += 1
+        if piece is None or not polyhedron_in_solid(tris, piece, clearance):
+            dropped += 1
+            continue
+        pieces.append(piece)
+    if not pieces:
+        raise InvalidGeometry("no convex piece fits inside the inner mesh; try a smaller CoACD "
+                              "threshold or more pieces")
+    return pieces, {"pieces": len(pieces), "facets": [len(p.offsets) for p in pieces],
+                    "cuts": cuts, "parts_dropped": dropped}
+
+
+def _anchors(tris: np.ndarray, piece: Polyhedron, rng: np.random.Generator,
+             count: int = 400) -> np.ndarray:
+    """Random points of ``piece`` inside the solid: they steer the cuts (never the proof)."""
+    lo, hi = piece.vertices.min(axis=0), piece.vertices.max(axis=0)
+    pts = rng.uniform(lo, hi, size=(count, 3))
+    pts = pts[np.all(pts @ piece.normals.T <= piece.offsets, axis=1)]
+    return pts[winding_numbers(tris, pts) > 0.5]
+
+
+def _exclude(piece: Polyhedron, bad: np.ndarray, bad_normals: np.ndarray, anchors: np.ndarray,
+             clearance: float, max_facets: int, tol: float) -> Polyhedron | None:
+    """``piece`` cut so that the triangle of ``bad`` that reaches deepest into it no longer
+    meets it grown by ``clearance``: by moving one of its planes in, or by that triangle's
+    own plane while facets are left, whichever keeps most anchors (then most volume)."""
+    pts, counts = clip_triangles(bad, piece.normals, piece.offsets + clearance)
+    inside = np.arange(pts.shape[1])[None, :] < counts[:, None]
+    reach = np.where(inside[:, :, None], np.einsum("tvk,fk->tvf", pts, piece.normals), np.inf)
+    needed = reach.min(axis=1) - 2 * clearance  # (triangles, planes): offsets that exclude it
+    t = int(np.argmax((piece.offsets[None] - needed).min(axis=1)))
+    options = list(zip(piece.normals, needed[t], strict=True))
+    if len(piece.offsets) < max_facets:
+        options.append((bad_normals[t], float(bad_normals[t] @ bad[t, 0]) - 2 * clearance))
+    best, best_score = None, (-1, -1.0)
+    for normal, offset in options:
+        below, _ = split_polyhedron(piece, normal, float(offset), tol)
+        if below is None:
+            continue
+        kept = int(np.all(anchors @ below.normals.T <= below.offsets, axis=1).sum())
+        score = (kept, polyhedron_volume(below, tol))
+        if score > best_score:
+            best, best_score = below, score
+    return best
+
+
+def union_volume(pieces: list[Polyhedron]) -> float:
+    """Volume of the union of convex pieces (manifold3d booleans; for reports and tests).
+
+    >>> round(union_volume([box_polyhedron(np.zeros(3), np.ones(3)),
+    ...                     box_polyhedron(np.full(3, 0.5), np.full(3, 1.5))]), 6)
+    1.875
+    """
+    hulls = [manifold3d.Manifold.hull_points(np.ascontiguousarray(p.vertices)) for p in pieces]
+    return float(manifold3d.Manifold.batch_boolean(hulls, manifold3d.OpType.Add).volume())
+
+
+def _check_nested(inner: list[Polyhedron], outer: list[Polyhedron], scale: float) -> None:
+    tol = REL_TOL * scale
+    for i, piece in enumerate(inner):
+        rest = _leftovers(piece, outer, tol)
+        if rest:
+            lost = sum(polyhedron_volume(r, tol) for r in rest)
+            where = np.round(rest[0].centroid(), 6).tolist()
+            raise InvalidGeometry(f"P⁻ is not inside P⁺: {lost:.3g} of inner piece {i} lies "
+                                  f"outside every outer piece (near {where}); the inner mesh "
+                                  "must lie inside the outer mesh")
+
+
+def family_from_meshes(
+    inner: trimesh.Trimesh, outer: trimesh.Trimesh | None = None,
+    opts: SimplifyOptions | None = None, *, sources: tuple[str, str] = ("inner mesh", "outer mesh"),
+) -> ShapeFamily:
+    """A 3D ShapeFamily from an inner and an outer mesh; with one mesh, the shape is known
+    exactly and the pieces bracket it from inside and outside (module docstring).
+
+    >>> fam = family_from_meshes(trimesh.creation.box())
+    >>> len(fam.inner), len(fam.outer), fam.notes["outer"]["fraction_gained"] < 1e-4
+    (1, 1, True)
+    """
+    opts = opts or SimplifyOptions()
+    inner_solid, inner_report = clean_mesh(inner, source=sources[0])
+    outer_solid, outer_report = (inner_solid, inner_report) if outer is None else clean_mesh(
+        outer, source=sources[1])
+    inner_parts, inner_coacd_s = coacd_parts(inner_solid, opts)
+    outer_parts, outer_coacd_s = (inner_parts, 0.0) if outer is None else coacd_parts(
+        outer_solid, opts)
+    start = time.perf_counter()
+    out, out_stats = outer_pieces(outer_solid, outer_parts, opts)
+    outer_s = time.perf_counter() - start
+    start = time.perf_counter()
+    inn, inn_stats = inner_pieces(inner_solid, inner_parts, opts)
+    inner_s = time.perf_counter() - start
+    _check_nested(inn, out, float(np.max(np.ptp(outer_solid.vertices, axis=0))))
+    inner_volume, outer_volume = union_volume(inn), union_volume(out)
+    notes = {
+        "simplification": "CoACD convex pieces; P⁻ pieces proved inside the inner mesh, "
+                          "P⁺ pieces proved to cover the outer mesh",
+        "options": asdict(opts),
+        "coacd": {"version": version("coacd"), "parts_inner": len(inner_parts),
+                  "parts_outer": len(outer_parts), "seconds": inner_coacd_s + outer_coacd_s},
+        "exact_shape": outer is None,
+        "inner": {**inn_stats, "mesh_volume": float(inner_solid.volume),
+                  "pieces_volume": inner_volume,
+                  "volume_lost": float(inner_solid.volume) - inner_volume,
+                  "fraction_lost": 1 - inner_volume / float(inner_solid.volume),
+                  "seconds": inner_s, "mesh": asdict(inner_report)},
+        "outer": {**out_stats, "mesh_volume": float(outer_solid.volume),
+                  "pieces_volume": outer_volume,
+                  "volume_gained": outer_volume - float(outer_solid.volume),
+                  "fraction_gained": outer_volume / float(outer_solid.volume) - 1,
+                  "seconds": outer_s, "mesh": asdict(outer_report)},
+    }
+    return ShapeFamily(3, tuple(to_convex_polytope(p) for p in inn),
+                       tuple(to_convex_polytope(p) for p in out), inner_solid, outer_solid, notes)
+
+
+def load_mesh_family(
+    inner_path: str | Path, outer_path: str | Path | None = None, **options
+) -> ShapeFamily:
+    """``family_from_meshes`` for mesh files (PLY, OBJ, STL, OFF); ``options`` are
+    ``SimplifyOptions`` fields (threshold, max_convex_hull, seed, max_facets, ...)."""
+    try:
+        opts = SimplifyOptions(**options)
+    except TypeError as exc:
+        raise InvalidInput(f"unknown simplification option: {exc}") from exc
+    inner = read_mesh(inner_path)
+    outer = None if outer_path is None else read_mesh(outer_path)
+    return family_from_meshes(inner, outer, opts, sources=(str(inner_path), str(outer_path)))

@@ -1,0 +1,168 @@
+"""CoACD families are sound: P⁻ pieces provably inside the mesh, P⁺ pieces cover it.
+
+Each claim is checked twice, independently of the code's own proofs: by
+manifold3d booleans (mesh minus P⁺, P⁻ minus mesh: no volume) and by dense
+points with trimesh's ray test.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from meshes3d import (
+    box_mesh,
+    channel,
+    dumbbell,
+    hulls_union,
+    in_any,
+    mug,
+    points_in_piece,
+    points_in_solid,
+    to_manifold,
+    torus,
+)
+
+from scan2cage.errors import InvalidGeometry, InvalidInput
+from scan2cage.geometry.containment import (
+    polyhedron_in_solid,
+    solid_hull_points,
+    winding_numbers,
+)
+from scan2cage.geometry.mesh import clean_mesh
+from scan2cage.geometry.polyhedron import box_polyhedron, hull_polyhedron, to_convex_polytope
+from scan2cage.geometry.simplify import (
+    SimplifyOptions,
+    family_from_meshes,
+    inner_pieces,
+    load_mesh_family,
+    outer_pieces,
+)
+
+SHAPES = {"mug": mug, "torus": torus, "dumbbell": dumbbell, "channel": channel}
+
+
+@pytest.fixture(scope="module")
+def families():
+    return {name: family_from_meshes(make()) for name, make in SHAPES.items()}
+
+
+def _outer_covers(mesh: trimesh.Trimesh, outer, rng) -> None:
+    uncovered = (to_manifold(mesh) - hulls_union(outer)).volume()
+    assert uncovered <= 1e-9 * mesh.volume
+    assert in_any(outer, points_in_solid(mesh, 4000, rng)).all()
+    assert in_any(outer, mesh.vertices).all()  # the surface itself
+
+
+def _inner_inside(mesh: trimesh.Trimesh, inner, rng) -> None:
+    solid = to_manifold(mesh)
+    for piece in inner:
+        poking_out = (hulls_union([piece]) - solid).volume()
+        assert poking_out <= 1e-12 * mesh.volume
+        assert mesh.contains(points_in_piece(piece, 300, rng)).all()
+
+
+@pytest.mark.parametrize("name", list(SHAPES))
+def test_outer_pieces_cover_the_mesh(families, name):
+    family = families[name]
+    _outer_covers(family.outer_shape, family.outer, np.random.default_rng(1))
+
+
+@pytest.mark.parametrize("name", list(SHAPES))
+def test_inner_pieces_lie_inside_the_mesh(families, name):
+    family = families[name]
+    _inner_inside(family.inner_shape, family.inner, np.random.default_rng(2))
+
+
+@pytest.mark.parametrize("name", list(SHAPES))
+def test_notes_report_volume_given_up(families, name):
+    family = families[name]
+    notes, volume = family.notes, family.inner_shape.volume
+    inner_volume = hulls_union(family.inner).volume()
+    outer_volume = hulls_union(family.outer).volume()
+    assert notes["inner"]["volume_lost"] == pytest.approx(volume - inner_volume, abs=1e-9)
+    assert notes["outer"]["volume_gained"] == pytest.approx(outer_volume - volume, abs=1e-9)
+    assert 0 <= notes["inner"]["fraction_lost"] < 1 and notes["outer"]["fraction_gained"] >= 0
+    opts = SimplifyOptions()
+    assert notes["inner"]["pieces"] == len(family.inner) <= opts.max_convex_hull
+    assert max(len(p.b) for p in family.inner + family.outer) <= opts.max_facets
+    assert notes["coacd"]["seconds"] > 0 and notes["exact_shape"] and not family.exact
+
+
+def test_boxes_are_nearly_exact(families):
+    # the dumbbell is three boxes: the pieces should be boxes too, within the margins
+    notes = families["dumbbell"].notes
+    assert notes["inner"]["fraction_lost"] < 1e-3 and notes["outer"]["fraction_gained"] < 2e-3
+    assert [len(p.b) for p in families["dumbbell"].outer] == [6, 6, 6]
+
+
+def test_coverage_is_repaired_when_the_parts_miss_the_mesh():
+    # parts that cover nothing, half of the mesh, or a shrunken copy: P⁺ must still cover
+    mesh, _ = clean_mesh(mug())
+    opts = SimplifyOptions(max_facets=10)
+    rng = np.random.default_rng(3)
+    half = mesh.vertices[mesh.vertices[:, 0] < 0]
+    for parts in ([], [half], [0.8 * mesh.vertices]):
+        pieces, stats = outer_pieces(mesh, parts, opts)
+        _outer_covers(mesh, tuple(to_convex_polytope(p) for p in pieces), rng)
+        assert stats["coverage_rounds"] >= 2
+
+
+def test_inner_piece_is_carved_out_of_a_hull_that_bridges_the_cavity():
+    # one part: the mug's whole bounding box, mostly cavity and air
+    mesh, _ = clean_mesh(mug())
+    lo, hi = mesh.bounds
+    corners = np.array([[(hi if (k >> i) & 1 else lo)[i] for i in range(3)] for k in range(8)])
+    pieces, _ = inner_pieces(mesh, [corners], SimplifyOptions())
+    assert len(pieces) == 1 and pieces[0].vertices.shape[0] >= 4
+    _inner_inside(mesh, (to_convex_polytope(pieces[0]),), np.random.default_rng(4))
+
+
+def test_containment_is_proved_not_sampled():
+    # a slab across the mug's cavity: its eight corners are all in the wall, yet it is not
+    # inside the mug; a slab within the floor is
+    mesh, _ = clean_mesh(mug())
+    tris = np.asarray(mesh.triangles)
+    across = box_polyhedron([-0.47, -0.02, 0.2], [0.47, 0.02, 0.22])
+    assert (winding_numbers(tris, across.vertices) > 0.5).all()
+    assert mesh.contains(across.vertices).all()
+    assert not polyhedron_in_solid(tris, across, 1e-6)
+    floor = box_polyhedron([-0.3, -0.3, -0.48], [0.3, 0.3, -0.42])
+    assert polyhedron_in_solid(tris, floor, 1e-6)
+    in_cavity = box_polyhedron([-0.1, -0.1, 0.0], [0.1, 0.1, 0.2])
+    assert not polyhedron_in_solid(tris, in_cavity, 1e-6)
+
+
+def test_hull_of_solid_in_a_region_is_exact():
+    # unit cube ∩ [0.5, 2]³ is [0.5, 1]³: its hull from clipped triangles and inside corners
+    tris = np.asarray(box_mesh([0, 0, 0], [1, 1, 1]).triangles)
+    pts = solid_hull_points(tris, box_polyhedron([0.5, 0.5, 0.5], [2, 2, 2]))
+    hull = hull_polyhedron(pts)
+    assert np.allclose(hull.vertices.min(axis=0), 0.5) and np.allclose(hull.vertices.max(axis=0), 1)
+    assert len(solid_hull_points(tris, box_polyhedron([2, 2, 2], [3, 3, 3]))) == 0
+    # a region wholly inside contributes its own corners
+    inside = solid_hull_points(tris, box_polyhedron([0.2, 0.2, 0.2], [0.4, 0.4, 0.4]))
+    assert len(inside) == 8
+
+
+def test_two_meshes_nested_and_not(tmp_path):
+    inner, outer = box_mesh([0, 0, 0], [1, 1, 1]), box_mesh([-0.2, -0.2, -0.2], [1.2, 1.2, 1.2])
+    inner.export(tmp_path / "inner.ply")
+    outer.export(tmp_path / "outer.stl")
+    family = load_mesh_family(tmp_path / "inner.ply", tmp_path / "outer.stl", max_facets=8)
+    assert family.notes["outer"]["mesh_volume"] == pytest.approx(1.4**3)
+    assert not family.notes["exact_shape"]
+    with pytest.raises(InvalidGeometry, match="P⁻ is not inside P⁺"):
+        load_mesh_family(tmp_path / "outer.stl", tmp_path / "inner.ply")
+
+
+def test_bad_options_are_rejected(tmp_path):
+    box_mesh([0, 0, 0], [1, 1, 1]).export(tmp_path / "box.off")
+    with pytest.raises(InvalidInput, match="unknown simplification option"):
+        load_mesh_family(tmp_path / "box.off", max_hulls=3)
+    with pytest.raises(InvalidInput, match="threshold"):
+        SimplifyOptions(threshold=0)
+    with pytest.raises(InvalidInput, match="max_facets"):
+        SimplifyOptions(max_facets=4)
+    with pytest.raises(InvalidInput, match="margin must be positive"):
+        SimplifyOptions(margin=0)
