@@ -1,0 +1,230 @@
+"""Sets of grid cells (2D squares, 3D cubes) and their exact boundaries as polygons or meshes.
+
+The bounds are rounded to a grid on the safe side: P⁻ keeps only cells proven
+occupied, P⁺ every cell not proven free. A cell set's polygon (2D) or closed
+mesh (3D) is exactly the union of its cells, so no further rounding happens
+on export. Voxel sets that touch only along an edge or at a vertex would give
+a non-manifold mesh; :func:`well_composed` removes those contacts by adding
+voxels (for P⁺) or removing them (for P⁻) — both on the safe side.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+import trimesh
+from shapely.geometry.base import BaseGeometry
+
+from scan2cage.errors import InvalidInput
+
+__all__ = ["Grid", "GridSet", "mask_polygons", "voxel_mesh", "well_composed"]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A regular grid: cell (i, j[, k]) spans origin + cell·[index, index + 1] per axis.
+
+    >>> g = Grid.covering((0, 0, 1, 0.45), 0.1)
+    >>> g.shape
+    (10, 5)
+    """
+
+    origin: np.ndarray
+    cell: float
+    shape: tuple[int, ...]
+
+    @classmethod
+    def covering(cls, roi: tuple[float, ...], cell: float, pad: int = 0) -> Grid:
+        """The grid of ``cell``-sized cells covering the box ``roi``, plus ``pad`` cells around."""
+        d = len(roi) // 2
+        lo = np.asarray(roi[:d], dtype=float)
+        hi = np.asarray(roi[d:], dtype=float)
+        n = np.ceil((hi - lo) / cell - 1e-9).astype(int)
+        shape = tuple(int(x) + 2 * pad for x in n)
+        cells = math.prod(shape)
+        if cells > 2_000_000_000:
+            raise InvalidInput(f"a grid of {shape} cells of {cell} m over the ROI is too large; "
+                               f"use a larger cell/voxel size or a smaller ROI")
+        return cls(origin=lo - pad * cell, cell=float(cell), shape=shape)
+
+    @property
+    def dimension(self) -> int:
+        return len(self.shape)
+
+    def inside(self, box: tuple[float, ...]) -> np.ndarray:
+        """Mask of the cells lying entirely inside ``box`` (mins then maxs).
+
+        >>> int(Grid.covering((0, 0, 1, 0.45), 0.1).inside((0, 0, 1, 0.45)).sum())
+        40
+        """
+        d = self.dimension
+        ok = np.ones(self.shape, dtype=bool)
+        for axis in range(d):
+            lo = self.origin[axis] + self.cell * np.arange(self.shape[axis])
+            fits = (lo >= box[axis] - 1e-12) & (lo + self.cell <= box[d + axis] + 1e-12)
+            shape = [1] * d
+            shape[axis] = -1
+            ok &= fits.reshape(shape)
+        return ok
+
+
+@dataclass(frozen=True)
+class GridSet:
+    """A set of cells of ``grid`` (boolean ``mask`` of the grid's shape)."""
+
+    grid: Grid
+    mask: np.ndarray
+
+    @property
+    def measure(self) -> float:
+        """Area (m², 2D) or volume (m³, 3D) of the union of the cells."""
+        return float(self.mask.sum()) * self.grid.cell ** self.grid.dimension
+
+    def polygons(self) -> BaseGeometry:
+        """The union of the cells as a shapely geometry (2D grids)."""
+        return mask_polygons(self.mask, self.grid.origin, self.grid.cell)
+
+    def mesh(self) -> trimesh.Trimesh:
+        """The boundary of the union of the cells as a trimesh (3D grids, well-composed masks)."""
+        return voxel_mesh(self.mask, self.grid.origin, self.grid.cell)
+
+
+def mask_polygons(mask: np.ndarray, origin: np.ndarray, cell: float) -> BaseGeometry:
+    """The exact union of the true cells of a 2D ``mask`` (axis 0 = x, axis 1 = y) as polygons.
+
+    >>> mask_polygons(np.array([[True, True], [False, True]]), np.zeros(2), 1.0).area
+    3.0
+    """
+    m = np.asarray(mask, dtype=np.int8)
+    if not m.any():
+        return shapely.Polygon()
+    d = np.diff(np.pad(m, ((0, 0), (1, 1))), axis=1)  # runs along y for each x column
+    col, start = np.nonzero(d == 1)
+    _, end = np.nonzero(d == -1)
+    x0 = origin[0] + cell * col
+    boxes = shapely.box(x0, origin[1] + cell * start, x0 + cell, origin[1] + cell * end)
+    return shapely.simplify(shapely.union_all(boxes), 0.0)
+
+
+def _critical(m: np.ndarray) -> np.ndarray:
+    """False cells to flip to true so that the critical configurations of ``m`` disappear.
+
+    Edge-critical: four cells around a grid edge, true on one diagonal only
+    (flip both false cells). Vertex-critical (3D): a 2×2×2 block whose only
+    true cells are two opposite corners (flip the three cells next to one of
+    them) or whose only false cells are (flip both). Flipping several cells
+    guarantees one of them lies inside the grid when the block touches the
+    padding.
+    """
+    fix = np.zeros_like(m)
+    nd = m.ndim
+
+    def block(offsets):
+        return tuple(slice(o, m.shape[i] - 1 + o) if o is not None else slice(None)
+                     for i, o in enumerate(offsets))
+
+    for a, b in itertools.combinations(range(nd), 2):
+        def sl(da, db, a=a, b=b):
+            off = [None] * nd
+            off[a], off[b] = da, db
+            return block(off)
+        p00, p01, p10, p11 = m[sl(0, 0)], m[sl(0, 1)], m[sl(1, 0)], m[sl(1, 1)]
+        diag = (p00 & p11 & ~p01 & ~p10) | (p01 & p10 & ~p00 & ~p11)
+        for da, db in ((0, 0), (0, 1), (1, 0), (1, 1)):
+            fix[sl(da, db)] |= diag
+    if nd == 3:
+        cs = {c: m[block(c)] for c in itertools.product((0, 1), repeat=3)}
+        count = sum(v.astype(np.int8) for v in cs.values())
+        for c in itertools.product((0, 1), repeat=3):
+            opp = tuple(1 - x for x in c)
+            pair_true = cs[c] & cs[opp] & (count == 2)
+            pair_false = ~cs[c] & ~cs[opp] & (count == 6)
+            for ax in range(3):
+                nb = list(c)
+                nb[ax] = 1 - nb[ax]
+                fix[block(nb)] |= pair_true
+            fix[block(c)] |= pair_false
+    return fix & ~m
+
+
+def well_composed(mask: np.ndarray, *, grow: bool) -> tuple[np.ndarray, int]:
+    """``mask`` with no cells touching only along an edge or at a vertex, and the cells changed.
+
+    ``grow=True`` only adds cells (use for P⁺), ``grow=False`` only removes
+    them (use for P⁻), so the result stays a sound bound either way. Cells
+    outside the grid count as false.
+
+    >>> m = np.zeros((2, 2, 2), bool); m[0, 0, 0] = m[1, 1, 0] = True
+    >>> well_composed(m, grow=True)[1] > 0
+    True
+    """
+    m = np.pad(np.asarray(mask, dtype=bool), 1)
+    inner = tuple(slice(1, -1) for _ in range(m.ndim))
+    if not grow:
+        m = ~m  # removing true cells = adding cells to the complement
+    border = np.ones(m.shape, dtype=bool)
+    border[inner] = False
+    pad_value = not grow
+    changed = 0
+    while True:
+        fix = _critical(m) & ~border
+        n = int(fix.sum())
+        if n == 0:
+            break
+        m |= fix
+        m[border] = pad_value
+        changed += n
+    if not grow:
+        m = ~m
+    return m[inner].copy(), changed
+
+
+def voxel_mesh(mask: np.ndarray, origin: np.ndarray, cell: float) -> trimesh.Trimesh:
+    """The boundary faces of the union of true voxels, vertices merged, outward normals.
+
+    Closed and 2-manifold when ``mask`` is well-composed (see :func:`well_composed`).
+
+    >>> float(voxel_mesh(np.ones((2, 1, 1), bool), np.zeros(3), 0.5).volume)
+    0.25
+    """
+    m = np.pad(np.asarray(mask, dtype=bool), 1)
+    nx, ny, nz = m.shape
+    faces = []
+    for axis in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis] = slice(0, m.shape[axis] - 1)
+        hi[axis] = slice(1, m.shape[axis])
+        a, b = m[tuple(lo)], m[tuple(hi)]
+        for sign, sel in ((1, a & ~b), (-1, ~a & b)):  # outward normal +axis or -axis
+            idx = np.argwhere(sel)
+            if len(idx) == 0:
+                continue
+            base = idx.copy()
+            base[:, axis] += 1  # the face lies on lattice plane index+1
+            u, v = [ax for ax in range(3) if ax != axis]
+            corners = []
+            for du, dv in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                c = base.copy()
+                c[:, u] += du
+                c[:, v] += dv
+                corners.append(c)
+            quad = np.stack(corners, axis=1)  # (n, 4, 3), anticlockwise about +axis if cyclic
+            cyclic = (u, v) in ((0, 1), (1, 2), (2, 0))
+            if (sign > 0) != cyclic:
+                quad = quad[:, ::-1]
+            faces.append(quad)
+    if not faces:
+        return trimesh.Trimesh()
+    quads = np.concatenate(faces)
+    lin = np.ravel_multi_index(quads.reshape(-1, 3).T, (nx + 1, ny + 1, nz + 1))
+    uniq, inv = np.unique(lin, return_inverse=True)
+    verts = np.stack(np.unravel_index(uniq, (nx + 1, ny + 1, nz + 1)), axis=1)
+    verts = np.asarray(origin, dtype=float) + (verts - 1) * cell
+    q = inv.reshape(-1, 4)
+    tris = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    return trimesh.Trimesh(vertices=verts, faces=tris, process=False)

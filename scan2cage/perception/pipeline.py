@@ -1,0 +1,180 @@
+"""A log → sound bounds → files: ``compute_bounds`` and ``write_bounds`` (the ``bounds`` command).
+
+``write_bounds`` fills a temporary directory next to the output and renames
+it into place at the end, so a failure never leaves a half-written output.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import shutil
+import tempfile
+import time
+import tracemalloc
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, box
+
+from scan2cage.errors import InvalidInput
+from scan2cage.geometry.planar import polygon_to_geojson
+from scan2cage.ingest.loader import open_range_log
+from scan2cage.perception.assumptions import SensorAssumptions
+from scan2cage.perception.bounds import Bounds, validate_roi
+from scan2cage.perception.figure import plot_bounds
+from scan2cage.perception.planar import PlanarCarver
+from scan2cage.perception.volume import VolumeCarver
+
+__all__ = ["BOUNDS_FORMAT_VERSION", "bound_shapes", "compute_bounds", "write_bounds"]
+
+BOUNDS_FORMAT_VERSION = 1
+
+
+def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | None = None,
+                   fixed_frame: str | None = None,
+                   assumptions: SensorAssumptions | None = None,
+                   topics: Sequence[str] | None = None, z_cut: float | None = None,
+                   max_range: float = math.inf, progress: bool = False) -> Bounds:
+    """Stream the range data of ``log_path`` into P⁻ and P⁺ inside ``roi``.
+
+    ``roi`` defaults to the log's ``scan2cage.scene`` metadata; ``z_cut``
+    (3D) drops everything below that height (a table top); ``max_range``
+    is the reach of PointCloud2 sensors, which do not say it. Raises
+    :class:`InvalidInput` when the ROI holds no return.
+    """
+    a = assumptions or SensorAssumptions()
+    started = not tracemalloc.is_tracing()
+    if started:
+        tracemalloc.start()
+    tracemalloc.reset_peak()
+    t0 = time.perf_counter()
+    try:
+        with open_range_log(log_path, fixed_frame, topics, max_range=max_range) as src:
+            report = src.report
+            dim = report.dimension
+            box_ = roi if roi is not None else (report.scene.roi if report.scene else None)
+            if box_ is None:
+                raise InvalidInput(f"{log_path}: no region of interest: give one (--roi) or "
+                                   f"record it in the log's scan2cage.scene metadata")
+            box_ = validate_roi(box_, dim)
+            if dim == 2:
+                if z_cut is not None:
+                    raise InvalidInput("a height cut (z_cut) needs 3D data; this log is 2D")
+                carver: PlanarCarver | VolumeCarver = PlanarCarver(box_, a)
+            else:
+                carver = VolumeCarver(box_, a, z_cut=z_cut)
+            records = src.records()
+            if progress:
+                from tqdm import tqdm
+
+                records = tqdm(records, desc="bounds", unit="msg")
+            for record in records:
+                carver.add(record)
+            bounds = carver.bounds()
+            ingest = report.to_dict()
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        if started:
+            tracemalloc.stop()
+    if len(bounds.points) == 0:
+        raise InvalidInput(f"{log_path}: the region of interest {box_} holds no return (used "
+                           f"{ingest['messages_used_total']} messages); check --roi and "
+                           f"--fixed-frame")
+    stats = dict(bounds.stats)
+    stats["ingest"] = ingest
+    stats["fixed_frame"] = ingest["fixed_frame"]
+    stats["timings_s"] = {**stats.get("timings_s", {}), "total_s": time.perf_counter() - t0}
+    stats["peak_memory_bytes"] = {"traced_python": int(peak),
+                                  "max_rss_process": _max_rss_bytes()}
+    return Bounds(dimension=bounds.dimension, roi=bounds.roi, inner=bounds.inner,
+                  outer=bounds.outer, assumptions=a, points=bounds.points, stats=stats)
+
+
+def _max_rss_bytes() -> int:
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+
+
+def bound_shapes(bounds: Bounds) -> tuple[Any, Any]:
+    """(P⁻, P⁺) as exported: 2D shapely geometries clipped to the ROI, 3D trimesh meshes."""
+    if bounds.dimension == 2:
+        roi = box(*bounds.roi)
+        return (bounds.inner.polygons().intersection(roi),
+                bounds.outer.polygons().intersection(roi))
+    return bounds.inner.mesh(), bounds.outer.mesh()
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, bytes):
+        return f"<{len(obj)} bytes>"
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
+
+
+def _geojson(geom: Any, bound: str) -> dict[str, Any]:
+    polys = [p for p in shapely.get_parts(geom) if p.geom_type == "Polygon" and not p.is_empty]
+    out = polygon_to_geojson(MultiPolygon(polys))
+    out["features"][0]["properties"] = {"bound": bound, "units": "m"}
+    return out
+
+
+def _write_ply(mesh: Any, path: Path) -> None:
+    if len(mesh.faces) == 0:  # trimesh cannot export an empty mesh; write a valid empty PLY
+        path.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\n"
+                        "property float y\nproperty float z\nelement face 0\n"
+                        "property list uchar int vertex_indices\nend_header\n")
+        return
+    mesh.export(path, file_type="ply")
+
+
+def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str]) -> Path:
+    """Write ``inner``/``outer`` (.geojson in 2D, .ply in 3D), ``bounds.json`` and ``bounds.png``.
+
+    An existing ``out_dir`` is replaced only once everything is written.
+    """
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        inner, outer = bound_shapes(bounds)
+        files = {}
+        if bounds.dimension == 2:
+            for name, geom in (("inner", inner), ("outer", outer)):
+                (tmp / f"{name}.geojson").write_text(json.dumps(_geojson(geom, name)))
+                files[name] = f"{name}.geojson"
+            measures = {"inner_area_m2": inner.area, "outer_area_m2": outer.area}
+        else:
+            for name, mesh in (("inner", inner), ("outer", outer)):
+                _write_ply(mesh, tmp / f"{name}.ply")
+                files[name] = f"{name}.ply"
+            measures = {"inner_volume_m3": float(abs(inner.volume)) if len(inner.faces) else 0.0,
+                        "outer_volume_m3": float(abs(outer.volume)) if len(outer.faces) else 0.0}
+        doc = {
+            "format": "scan2cage.bounds", "version": BOUNDS_FORMAT_VERSION,
+            "dimension": bounds.dimension, "units": "m", "roi": list(bounds.roi),
+            "files": files, "assumptions": bounds.assumptions.to_dict(),
+            "exported": measures, **bounds.stats,
+        }
+        (tmp / "bounds.json").write_text(json.dumps(doc, indent=2, default=_json_default))
+        plot_bounds(bounds, tmp / "bounds.png")
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+            os.replace(out, old / out.name)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
