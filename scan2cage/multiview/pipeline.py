@@ -1,0 +1,214 @@
+"""A log of posed colour images → sound P⁻/P⁺, through the same carver as range data.
+
+``multiview_bounds`` = ``carve(multiview_rays(...))`` chains: view selection
+(:mod:`selection`) → pycolmap reconstruction (:mod:`sfm`) → per-point ε
+(:mod:`uncertainty`) → contour filter (:mod:`visibility`) → one RayBundle
+per camera (:mod:`rays`) → :class:`~scan2cage.perception.volume.VolumeCarver`. It returns the
+perception :class:`~scan2cage.perception.bounds.Bounds`, whose ``stats``
+carry the reconstruction report under ``"multiview"``.
+
+The assumptions the carving rests on are the user's, with three values
+derived from the images (and written in the result's ``assumptions``):
+
+* ``range_noise`` = the largest ε among the points kept (the carver applies
+  one ε to every ray; each RayBundle also carries its own ``range_noise``
+  for a carver that honours it). So points with ε above
+  ``max_carving_noise_m`` (default 0.45·t, below the t/2 any P⁻ needs) or
+  above the ``carving_noise_quantile`` of all ε are left out: a few loose
+  points would otherwise loosen every ray;
+* ``pose_error_translation`` = the declared one plus the alignment residual
+  (mapping path);
+* ``pose_error_rotation`` = the declared one (plus the alignment residual)
+  plus the largest lateral error angle of a ray (k·σ·θ plus the snapping to
+  the ray grid, see :mod:`rays`): it acts like a rotation of that ray about
+  the camera.
+
+Sparse points give loose bounds: ``stats["unknown_fraction"]`` says how
+much of the region stayed undecided; no surface is invented between points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from scan2cage.errors import InvalidInput
+from scan2cage.ingest.loader import open_view_log
+from scan2cage.ingest.records import RayBundle
+from scan2cage.multiview.rays import ray_bundles
+from scan2cage.multiview.selection import ViewSelection, select_views
+from scan2cage.multiview.sfm import SfmOptions, SparseModel, reconstruct
+from scan2cage.multiview.uncertainty import PointBounds, PointErrorModel, bound_points
+from scan2cage.multiview.visibility import seen_through
+from scan2cage.perception.assumptions import SensorAssumptions
+from scan2cage.perception.bounds import Bounds, validate_roi
+from scan2cage.perception.volume import VolumeCarver
+
+__all__ = ["MultiviewOptions", "MultiviewRays", "carve", "multiview_bounds", "multiview_rays"]
+
+
+@dataclass(frozen=True)
+class MultiviewOptions:
+    """Every setting of the multi-view path, each reported in ``stats["multiview"]``."""
+
+    selection: ViewSelection = field(default_factory=ViewSelection)
+    sfm: SfmOptions = field(default_factory=SfmOptions)
+    errors: PointErrorModel = field(default_factory=PointErrorModel)
+    see_through_fraction: float = 0.25  # contour filter (module visibility)
+    max_carving_noise_m: float | None = None  # None: 0.45 · min_thickness
+    carving_noise_quantile: float = 0.8  # and drop points with ε above this quantile of ε
+    max_grid_side: int = 1024  # longest side of the rays' virtual pinhole grid (module rays)
+    topics: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if not 0 < self.see_through_fraction <= 1:
+            raise InvalidInput(f"see_through_fraction must be in (0, 1], got "
+                               f"{self.see_through_fraction}")
+        if not 0 < self.carving_noise_quantile <= 1:
+            raise InvalidInput(f"carving_noise_quantile must be in (0, 1], got "
+                               f"{self.carving_noise_quantile}")
+        if self.max_carving_noise_m is not None and not self.max_carving_noise_m > 0:
+            raise InvalidInput(f"max_carving_noise_m must be > 0, got {self.max_carving_noise_m}")
+
+
+@dataclass(frozen=True)
+class MultiviewRays:
+    """A colour log turned into what the carver needs, and how it got there.
+
+    ``points`` holds every reconstructed point's ε (inf: not used) and the
+    reasons points were left out; ``bundles`` the rays of the used ones;
+    ``carving`` the assumptions the carving rests on; ``roi`` the region.
+    """
+
+    model: SparseModel
+    points: PointBounds
+    bundles: list[RayBundle]
+    carving: SensorAssumptions
+    declared: SensorAssumptions
+    roi: tuple[float, ...]
+    selection: dict[str, Any]
+    ingest: dict[str, Any]
+    options: MultiviewOptions
+    timings_s: dict[str, float]
+
+
+def multiview_rays(log_path: str | os.PathLike[str], *, fixed_frame: str | None = None,
+                   roi: Sequence[float] | None = None,
+                   assumptions: SensorAssumptions | None = None,
+                   options: MultiviewOptions | None = None) -> MultiviewRays:
+    """Read, select, reconstruct and bound the points of a colour-image log (no carving yet).
+
+    Raises :class:`InvalidInput` for too few usable views, views that do not
+    overlap, a missing ROI, or when no point survives the error model.
+    """
+    a = assumptions or SensorAssumptions()
+    opts = options or MultiviewOptions()
+    t0 = time.perf_counter()
+    with open_view_log(log_path, fixed_frame, opts.topics) as src:
+        views, selection = select_views(src.views(), opts.selection)
+        ingest = src.report.to_dict()
+        scene_roi = src.report.scene.roi if src.report.scene else None
+    box = roi if roi is not None else scene_roi
+    if box is None:
+        raise InvalidInput(f"{log_path}: no region of interest: give one (roi) or record it in "
+                           "the log's scan2cage.scene metadata")
+    box = validate_roi(box, 3)
+    if len(views) < 2:
+        raise InvalidInput(f"{log_path}: {len(views)} usable view(s) after selection "
+                           f"({selection['frames_seen']} read, "
+                           f"{ingest['messages_skipped_total']} skipped: "
+                           f"{ingest['messages_skipped']}); multi-view bounds need at least 2")
+    t_read = time.perf_counter() - t0
+    model = reconstruct(views, opts.sfm)
+    t1 = time.perf_counter()
+    points, carving, bundles = _bounded_points(model, opts, a)
+    if not bundles:
+        raise InvalidInput(f"{log_path}: none of the {len(model.points)} reconstructed points "
+                           f"is usable under the error model (rejected: {points.rejected})")
+    timings = {"read_and_select": t_read, **model.report["timings_s"],
+               "point_errors": time.perf_counter() - t1}
+    return MultiviewRays(model, points, bundles, carving, a, box, selection, ingest, opts,
+                         timings)
+
+
+def carve(rays: MultiviewRays, *, z_cut: float | None = None) -> Bounds:
+    """P⁻ and P⁺ from the rays, by the range-data carver, with the reconstruction report."""
+    t0 = time.perf_counter()
+    carver = VolumeCarver(rays.roi, rays.carving, z_cut=z_cut)
+    for bundle in rays.bundles:
+        carver.add(bundle)
+    bounds = carver.bounds()
+    timings = {**rays.timings_s, "carving": time.perf_counter() - t0}
+    timings["total"] = sum(timings.values())
+    stats = {**bounds.stats, "ingest": rays.ingest, "fixed_frame": rays.ingest["fixed_frame"],
+             "multiview": _report(rays), "timings_s": {**bounds.stats["timings_s"], **timings}}
+    return dataclasses.replace(bounds, stats=stats)
+
+
+def multiview_bounds(log_path: str | os.PathLike[str], *, fixed_frame: str | None = None,
+                     roi: Sequence[float] | None = None,
+                     assumptions: SensorAssumptions | None = None,
+                     options: MultiviewOptions | None = None,
+                     z_cut: float | None = None) -> Bounds:
+    """P⁻ and P⁺ inside ``roi`` (default: the log's scene metadata) from a colour-image log:
+    :func:`multiview_rays` then :func:`carve`. ``stats["multiview"]`` is the report."""
+    return carve(multiview_rays(log_path, fixed_frame=fixed_frame, roi=roi,
+                                assumptions=assumptions, options=options), z_cut=z_cut)
+
+
+def _bounded_points(model: SparseModel, opts: MultiviewOptions, a: SensorAssumptions
+                    ) -> tuple[PointBounds, SensorAssumptions, list[RayBundle]]:
+    """The points kept for carving, the carver's assumptions and the rays."""
+    e_t = a.pose_error_translation + model.extra_pose_error_m
+    e_r = a.pose_error_rotation + model.extra_pose_error_rad
+    owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
+    points = bound_points(model, opts.errors, e_t, e_r)
+    cap = (opts.max_carving_noise_m if opts.max_carving_noise_m is not None
+           else 0.45 * a.min_thickness)
+    points = points.drop(points.eps > min(cap, 0.5 * a.min_thickness * (1 - 1e-9)), owner,
+                         "ε above max_carving_noise_m")
+    if points.usable.any():
+        quantile = np.quantile(points.eps[points.usable], opts.carving_noise_quantile)
+        points = points.drop(points.eps > quantile, owner, "ε above carving_noise_quantile")
+    contour = seen_through(ray_bundles(model, points, opts.max_grid_side)[0], points.points,
+                           points.eps, opts.see_through_fraction)
+    points = points.drop(contour, owner, "seen through by another camera")
+    bundles, lateral = ray_bundles(model, points, opts.max_grid_side)
+    kept = points.eps[points.usable]
+    carving = dataclasses.replace(
+        a, range_noise=float(kept.max()) if len(kept) else 0.0,
+        pose_error_translation=e_t, pose_error_rotation=e_r + lateral)
+    return points, carving, bundles
+
+
+def _report(rays: MultiviewRays) -> dict[str, Any]:
+    model, points, opts = rays.model, rays.points, rays.options
+    kept = points.eps[points.usable]
+    quantiles = ({f"p{q}": float(np.percentile(kept, q)) for q in (10, 50, 90)}
+                 | {"max": float(kept.max())}) if len(kept) else {}
+    return {
+        "selection": rays.selection,
+        "reconstruction": {k: v for k, v in model.report.items() if k != "timings_s"},
+        "error_model": opts.errors.to_dict(),
+        "filters": {"see_through_fraction": opts.see_through_fraction,
+                    "max_carving_noise_m": opts.max_carving_noise_m,
+                    "carving_noise_quantile": opts.carving_noise_quantile,
+                    "max_grid_side": opts.max_grid_side},
+        "declared_pose_error": {"translation_m": rays.declared.pose_error_translation,
+                                "rotation_rad": rays.declared.pose_error_rotation},
+        "carving_assumptions": rays.carving.to_dict(),
+        "points_reconstructed": len(model.points), "points_used": len(kept),
+        "points_rejected": points.rejected, "point_error_m": quantiles,
+        "rays": int(sum(np.isfinite(b.ranges).sum() for b in rays.bundles)),
+        "cameras_with_rays": len(rays.bundles),
+        "keypoint_bound_px_max": float(np.max(opts.errors.pixel_bounds(
+            model.track_scale[points.used]), initial=0.0)),
+        "note": ("the carver applies one range_noise (the largest ε kept) to every ray; "
+                 "each RayBundle also carries its own ε in range_noise"),
+    }
