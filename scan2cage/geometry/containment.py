@@ -41,16 +41,28 @@ def winding_numbers(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
     array([1., 0.])
     """
     points = np.atleast_2d(np.asarray(points, dtype=float))
-    out = np.empty(len(points))
-    chunk = max(1, 250_000 // max(len(triangles), 1))
-    for s in range(0, len(points), chunk):
-        rel = triangles[None, :, :, :] - points[s : s + chunk, None, None, :]
-        a, b, c = rel[:, :, 0], rel[:, :, 1], rel[:, :, 2]
-        la, lb, lc = (np.linalg.norm(v, axis=-1) for v in (a, b, c))
-        det = np.einsum("ptk,ptk->pt", a, np.cross(b, c))
-        den = (la * lb * lc + np.einsum("ptk,ptk->pt", a, b) * lc
-               + np.einsum("ptk,ptk->pt", a, c) * lb + np.einsum("ptk,ptk->pt", b, c) * la)
-        out[s : s + chunk] = np.arctan2(det, den).sum(axis=1) / (2 * np.pi)
+    return _winding_kernel(np.ascontiguousarray(triangles, dtype=float),
+                           np.ascontiguousarray(points))
+
+
+@numba.njit(cache=True, parallel=True)
+def _winding_kernel(tris, points):  # pragma: no cover - compiled
+    out = np.empty(points.shape[0])
+    for p in numba.prange(points.shape[0]):
+        total = 0.0
+        px, py, pz = points[p, 0], points[p, 1], points[p, 2]
+        for t in range(tris.shape[0]):
+            ax, ay, az = tris[t, 0, 0] - px, tris[t, 0, 1] - py, tris[t, 0, 2] - pz
+            bx, by, bz = tris[t, 1, 0] - px, tris[t, 1, 1] - py, tris[t, 1, 2] - pz
+            cx, cy, cz = tris[t, 2, 0] - px, tris[t, 2, 1] - py, tris[t, 2, 2] - pz
+            la = np.sqrt(ax * ax + ay * ay + az * az)
+            lb = np.sqrt(bx * bx + by * by + bz * bz)
+            lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+            det = ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)
+            den = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc
+                   + (ax * cx + ay * cy + az * cz) * lb + (bx * cx + by * cy + bz * cz) * la)
+            total += np.arctan2(det, den)
+        out[p] = total / (2.0 * np.pi)
     return out
 
 
