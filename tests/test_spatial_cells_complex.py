@@ -12,9 +12,10 @@ import pytest
 from meshes3d import box_mesh, dumbbell, hulls_union, in_any, mug, torus
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
-from scan2cage.cells.spatial import build_spatial_complex
+from scan2cage.cells.spatial import build_spatial_complex, shared_facets
 from scan2cage.errors import InvalidGeometry
 from scan2cage.geometry.family import ShapeFamily
+from scan2cage.geometry.polyhedron import box_polyhedron, hull_polyhedron
 from scan2cage.geometry.polytope import ConvexPolytope
 from scan2cage.geometry.simplify import family_from_meshes
 
@@ -115,6 +116,20 @@ def test_every_positive_area_contact_is_a_listed_shared_facet(complexes, name):
             if j != i and other.contains(probes).any():
                 pair = (min(i, j), max(i, j))
                 assert pair in listed, f"cells {pair} touch in a face but share no facet"
+
+
+def test_a_sliver_cell_a_few_tolerances_wide_shares_its_facets():
+    # BSP cells are only kept thicker than the tolerance (1e-9 here): a triangular prism
+    # 3e-9 wide between two boxes touches both in a triangle of positive area
+    # (the mug's complex has such a cell); missing it drops escape edges
+    tri = np.array([[0.5, 0.5], [0.6, 0.5], [0.6, 0.5 + 3e-9]])
+    sliver = hull_polyhedron(np.array([[x, y, z] for x, y in tri for z in (1.0, 1.1)]))
+    cells = [box_polyhedron([0, 0, 0], [1, 1, 1]), sliver, box_polyhedron([0, 0, 1.1], [1, 1, 2])]
+    pairs, polygons = shared_facets(cells, 1e-9)
+    assert pairs.tolist() == [[0, 1], [1, 2]]
+    for (a, b), ring in zip(pairs, polygons, strict=True):  # inside both closed cells
+        for c in (cells[a], cells[b]):
+            assert (ring @ c.normals.T - c.offsets).max() <= 1e-15
 
 
 def test_box_minus_one_cube_is_six_slabs():

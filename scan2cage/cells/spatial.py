@@ -33,6 +33,8 @@ from scan2cage.geometry.polytope import ConvexPolytope
 __all__ = ["REL_TOL", "build_spatial_complex", "shared_facets"]
 
 REL_TOL = 1e-9
+# contacts thinner than this × the tolerance are rounding: lower-dimensional
+_MIN_WIDTH = 1e-3
 _IN, _OUT = -1, -2
 
 
@@ -246,38 +248,61 @@ def shared_facets(cells: list[Polyhedron], tol: float) -> tuple[np.ndarray, tupl
 
 
 def _shared_polygon(a: Polyhedron, b: Polyhedron, tol: float) -> np.ndarray | None:
-    """a's facet on a plane b has facing the other way, clipped to b (None if no area)."""
+    """a's facet on a plane b has facing the other way, clipped exactly to b (None if no area).
+
+    The polygon handed to the solver must lie in both closed cells, so the clip keeps no
+    point outside b's planes (only rounding). The area test must accept every contact that
+    either cell could have across a facet: BSP cells are only guaranteed to be thicker than
+    ``tol``, so a genuine contact can be a sliver a few ``tol`` wide (the mug's complex has
+    one 2.3 ``tol`` wide). So a contact counts unless it is thinner than rounding
+    (``_MIN_WIDTH`` × ``tol``); an edge contact listed by rounding only adds a roadmap edge
+    through a real path, which can lower d* but never raise it.
+    """
     opposite = np.abs(a.normals[:, None] + b.normals[None]).max(axis=2) < 1e-9
     opposite &= np.abs(a.offsets[:, None] + b.offsets[None]) <= tol
     for fa, fb in zip(*np.nonzero(opposite), strict=True):
         others = np.arange(len(b.offsets)) != fb
-        ring = _clip_ring(face_polygon(a, fa, tol), b.normals[others], b.offsets[others], tol)
+        ring = _clip_ring(face_polygon(a, fa, tol), b.normals[others], b.offsets[others])
+        ring = _dedup_ring(ring, _MIN_WIDTH * tol)
         if len(ring) < 3:
             continue
         area = np.linalg.norm(np.cross(ring - ring[0], np.roll(ring, -1, axis=0) - ring[0])
                               .sum(axis=0)) / 2
-        perimeter = np.linalg.norm(ring - np.roll(ring, -1, axis=0), axis=1).sum()
-        if area > tol * perimeter:
+        diameter = np.linalg.norm(ring[:, None] - ring[None], axis=2).max()
+        if area > _MIN_WIDTH * tol * diameter:  # width > _MIN_WIDTH·tol (within a factor 2)
             return ring
     return None
 
 
-def _clip_ring(ring: np.ndarray, normals: np.ndarray, offsets: np.ndarray, tol: float
-               ) -> np.ndarray:
+def _clip_ring(ring: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """A convex polygon (ordered 3D points) clipped to {normals @ x <= offsets}
-    (Sutherland–Hodgman; points within ``tol`` of a plane are kept)."""
+    (Sutherland–Hodgman, exact: no point is kept outside a plane)."""
     for n, c in zip(normals, offsets, strict=True):
+        if len(ring) == 0:
+            return ring
         d = ring @ n - c
-        if d.max() <= tol:
+        if d.max() <= 0:
             continue
-        if d.min() > tol or len(ring) == 0:
-            return ring[:0]
         out = []
         for i in range(len(ring)):
             j = (i + 1) % len(ring)
-            if d[i] <= tol:
+            if d[i] <= 0:
                 out.append(ring[i])
-            if (d[i] < -tol and d[j] > tol) or (d[i] > tol and d[j] < -tol):
-                out.append(ring[i] + d[i] / (d[i] - d[j]) * (ring[j] - ring[i]))
-        ring = np.array(out)
+            if (d[i] < 0 < d[j]) or (d[j] < 0 < d[i]):
+                t = d[i] / (d[i] - d[j])
+                out.append(ring[i] + t * (ring[j] - ring[i]))
+        ring = np.array(out).reshape(-1, 3)
     return ring
+
+
+def _dedup_ring(ring: np.ndarray, tol: float) -> np.ndarray:
+    """Drop ring points within ``tol`` of the previous kept point (and of the first)."""
+    if len(ring) == 0:
+        return ring
+    keep = [ring[0]]
+    for p in ring[1:]:
+        if np.abs(p - keep[-1]).max() > tol:
+            keep.append(p)
+    if len(keep) > 1 and np.abs(keep[-1] - keep[0]).max() <= tol:
+        keep.pop()
+    return np.array(keep)
