@@ -30,6 +30,7 @@ class PlanarScan:
     ranges: np.ndarray  # (n,), NaN = no return
     neighbours: np.ndarray  # (n - 1,) bool
     max_range: float
+    range_noise: np.ndarray | None = None  # (n,) per-beam noise bound ε_i; None: the global ε
 
 
 @dataclass(frozen=True)
@@ -50,3 +51,4 @@ class RayBundle:
     max_range: float
     image_shape: tuple[int, int] | None = None  # (H, W) when the rays come from an image grid
     range_noise: np.ndarray | None = None  # (k,) per-ray noise bound ε_i; None: the global ε
+    # (the carvers use max(ε, ε_i) per ray: ``perception.assumptions.ray_noise``)

@@ -4,7 +4,9 @@ The bounds are sound exactly when these hold (see ``docs`` of :mod:`planar` and
 :mod:`volume` for how each one is used):
 
 * every range is within ``range_noise`` (ε) of the true distance to the first
-  surface along the ray;
+  surface along the ray — or within the ray's own bound ε_i when its record
+  carries one (``range_noise`` of a RayBundle / PlanarScan, e.g. a multi-view
+  point's): each ray then uses max(ε, ε_i) (:func:`ray_noise`);
 * the object is a union of closed discs / balls of radius ``min_feature_radius``
   (ρ): convex parts curve with radius ≥ ρ, nothing is thinner than 2ρ (concave
   corners are allowed, sharp convex corners are not);
@@ -20,9 +22,11 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
 from scan2cage.errors import InvalidInput
 
-__all__ = ["NUMERIC_MARGIN", "SensorAssumptions"]
+__all__ = ["NUMERIC_MARGIN", "SensorAssumptions", "ray_noise"]
 
 #: Extra safety distance (metres) every construction gives away so that float
 #: rounding in geometry kernels can only err on the safe side.
@@ -90,3 +94,30 @@ class SensorAssumptions:
         out = asdict(self)
         out["numeric_margin"] = NUMERIC_MARGIN
         return out
+
+
+def ray_noise(a: SensorAssumptions, per_ray: np.ndarray | None, count: int,
+              source: str = "frame") -> np.ndarray:
+    """The range-noise bound of each of ``count`` rays: max(declared ε, the ray's own ε_i).
+
+    ``per_ray`` is a record's optional ``range_noise`` (NaN: no bound of its
+    own, the declared ε applies; inf: no bound at all, the ray carves and
+    certifies nothing). Taking the larger keeps both statements true, so a
+    ray with a large ε_i carves less and certifies less than the others.
+
+    >>> a = SensorAssumptions(range_noise=0.002)
+    >>> ray_noise(a, np.array([0.001, 0.004, np.nan]), 3).tolist()
+    [0.002, 0.004, 0.002]
+    >>> ray_noise(a, None, 2).tolist()
+    [0.002, 0.002]
+    """
+    if per_ray is None:
+        return np.full(count, float(a.range_noise))
+    own = np.asarray(per_ray, dtype=float)
+    if own.shape != (count,):
+        raise InvalidInput(f"{source}: {count} rays need ({count},) range_noise values, "
+                           f"found shape {own.shape}")
+    if np.any(own < 0):
+        raise InvalidInput(f"{source}: range_noise values must be >= 0 (NaN: none), found "
+                           f"{float(np.nanmin(own))}")
+    return np.where(np.isnan(own), a.range_noise, np.maximum(own, a.range_noise))

@@ -1,5 +1,8 @@
 """2D bounds from planar scans: P⁻ ⊆ P_true ⊆ P⁺ as unions of grid cells, rounded on the safe side.
 
+Each beam's ε is the larger of the declared range noise and the beam's own
+bound when the scan carries one (:func:`~scan2cage.perception.assumptions.ray_noise`).
+
 Free space. With q_i = o + (r_i − ε)u_i every segment [o, q_i) is free.
 Between neighbouring beams let T = (o, q_i, q_{i+1}), L = |q_i − q_{i+1}| < 2ρ.
 A disc D ⊂ P of radius ρ (P is a union of such discs) misses both free sides
@@ -30,7 +33,7 @@ import numpy as np
 
 from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.ingest.records import PlanarScan
-from scan2cage.perception.assumptions import NUMERIC_MARGIN, SensorAssumptions
+from scan2cage.perception.assumptions import NUMERIC_MARGIN, SensorAssumptions, ray_noise
 from scan2cage.perception.bounds import Bounds, PointReservoir, validate_roi
 from scan2cage.perception.grid import Grid, GridSet
 from scan2cage.perception.tangent_balls import lens_centres, tilt_limits_2d
@@ -66,14 +69,21 @@ def _returns(scan: PlanarScan) -> np.ndarray:
         return np.isfinite(r) & (r > 0) & (r <= scan.max_range)
 
 
+def _noise(scan: PlanarScan, a: SensorAssumptions) -> np.ndarray:
+    """Each beam's range-noise bound ε_i (inf: the beam carves and certifies nothing)."""
+    return ray_noise(a, scan.range_noise, len(scan.ranges), scan.source)
+
+
 def _free_lengths(scan: PlanarScan, a: SensorAssumptions) -> np.ndarray:
     """Length of each beam's free segment from the origin (NaN where nothing is free)."""
     r = np.asarray(scan.ranges, dtype=float)
     ret = _returns(scan)
-    free = np.where(ret, r - a.range_noise - NUMERIC_MARGIN, np.nan)
-    if a.no_return_is_free:
-        free = np.where(ret, free, scan.max_range - a.range_noise - NUMERIC_MARGIN)
-    return np.where(free > 0, free, np.nan)
+    eps = _noise(scan, a)
+    with np.errstate(invalid="ignore"):
+        free = np.where(ret, r - eps - NUMERIC_MARGIN, np.nan)
+        if a.no_return_is_free:
+            free = np.where(ret, free, scan.max_range - eps - NUMERIC_MARGIN)
+        return np.where(free > 0, free, np.nan)
 
 
 def fan_wedges(scan: PlanarScan, a: SensorAssumptions, *, checked: bool = False
@@ -292,19 +302,20 @@ def scan_lenses(scan: PlanarScan, a: SensorAssumptions, roi: tuple[float, ...], 
     o = np.asarray(scan.origin, dtype=float)
     u = np.asarray(scan.directions, dtype=float)
     r = np.asarray(scan.ranges, dtype=float)
-    eps, big_r = a.range_noise, a.min_thickness / 2
-    ret = _returns(scan)
+    big_r = a.min_thickness / 2
+    eps = _noise(scan, a)
+    ret = _returns(scan) & (eps < big_r)  # a beam with ε ≥ t/2 certifies nothing
     hit = o + np.where(ret, r, 0.0)[:, None] * u
-    reach = 2 * big_r + eps
+    reach = 2 * big_r + np.where(ret, eps, 0.0)
     near = (ret & (hit[:, 0] >= roi[0] - reach) & (hit[:, 0] <= roi[2] + reach)
             & (hit[:, 1] >= roi[1] - reach) & (hit[:, 1] <= roi[3] + reach))
     idx = np.flatnonzero(near)
     if len(idx) == 0:
         return np.empty((0, 4, 2)), big_r
     free = _free_lengths(scan, a)
-    lim_pos, lim_neg = tilt_limits_2d(u, r, free, idx, eps, big_r, window)
-    radius = big_r - a.pose_margin(float(r[idx].max()) + reach) - NUMERIC_MARGIN
-    centres = lens_centres(o, u[idx], r[idx], -lim_neg, lim_pos, noise=eps, radius=big_r)
+    lim_pos, lim_neg = tilt_limits_2d(u, r, free, idx, eps[idx], big_r, window)
+    radius = big_r - a.pose_margin(float((r[idx] + reach[idx]).max())) - NUMERIC_MARGIN
+    centres = lens_centres(o, u[idx], r[idx], -lim_neg, lim_pos, noise=eps[idx], radius=big_r)
     return centres, radius
 
 

@@ -41,13 +41,15 @@ _HALF_PI = math.pi / 2
 
 
 def lens_centres(origin: np.ndarray, directions: np.ndarray, ranges: np.ndarray,
-                 tilt_lo: np.ndarray, tilt_hi: np.ndarray, *, noise: float, radius: float
+                 tilt_lo: np.ndarray, tilt_hi: np.ndarray, *, noise: float | np.ndarray,
+                 radius: float
                  ) -> np.ndarray:
     """Centres (n, 4, 2) of the four discs whose intersection is each ray's 2D certain set.
 
     Tilts are signed angles of the disc normal from u towards u rotated by
     +90°, in [``tilt_lo``, ``tilt_hi``]; centres lie ``radius`` from the hit
-    ends o + (r ∓ ε)u. (Discs of radius ``radius`` − pose margin.)
+    ends o + (r ∓ ε)u; ``noise`` is ε for every ray or (n,) one per ray. (Discs of
+    radius ``radius`` − pose margin.)
 
     >>> c = lens_centres(np.zeros(2), np.array([[1.0, 0.0]]), np.array([2.0]),
     ...                  np.array([0.0]), np.array([0.0]), noise=0.1, radius=0.5)
@@ -57,6 +59,7 @@ def lens_centres(origin: np.ndarray, directions: np.ndarray, ranges: np.ndarray,
     u = directions
     v = np.stack([-u[:, 1], u[:, 0]], axis=1)
     centres = []
+    noise = np.asarray(noise, dtype=float)
     for lam in (ranges - noise, ranges + noise):
         for beta in (tilt_lo, tilt_hi):
             n = np.cos(beta)[:, None] * u + np.sin(beta)[:, None] * v
@@ -124,11 +127,16 @@ def _cos_theta_star(z, lateral, c):
     return min((z * c + lateral * math.sqrt(max(m2 - c * c, 0.0))) / m2, 1.0)
 
 
-@numba.njit(cache=True, parallel=True)
+def _per_ray(noise, m: int) -> np.ndarray:
+    """The range-noise bound of each of ``m`` rays: a scalar for all, or one per ray."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(noise, dtype=np.float64), (m,)))
+
+
 def tilt_limits_3d(directions, ranges, free_len, rays, col, row, rep, noise, radius,
                    steps, n_sectors, n_pieces):
     """Half-angle γ of the cone of ball normals left possible at each ray's hit (3D).
 
+    ``noise`` is ε for every ray, or (len(rays),) one ε per ray of ``rays``.
     The hit depth interval [r − ε, r + ε] is cut into ``n_pieces`` equal
     pieces with one γ each (shallow hits admit less tilt), returned as
     (len(rays), n_pieces). Free points are the end and the foot (nearest
@@ -141,6 +149,13 @@ def tilt_limits_3d(directions, ranges, free_len, rays, col, row, rep, noise, rad
     directions (a lower bound of w·e for every azimuth e in it), for both
     ends of the piece. γ = max over sectors of min over points; π/2: no limit.
     """
+    return _tilt_limits_3d(directions, ranges, free_len, rays, col, row, rep,
+                           _per_ray(noise, len(rays)), radius, steps, n_sectors, n_pieces)
+
+
+@numba.njit(cache=True, parallel=True)
+def _tilt_limits_3d(directions, ranges, free_len, rays, col, row, rep, noise_of, radius,
+                    steps, n_sectors, n_pieces):
     m = rays.shape[0]
     h, w = rep.shape
     gamma = np.full((m, n_pieces), _HALF_PI)
@@ -149,8 +164,9 @@ def tilt_limits_3d(directions, ranges, free_len, rays, col, row, rep, noise, rad
     for s in range(n_sectors + 1):
         ex[s] = math.cos(2 * math.pi * s / n_sectors)
         ey[s] = math.sin(2 * math.pi * s / n_sectors)
-    reach2 = 4.0 * (radius + noise) ** 2
     for k in numba.prange(m):
+        noise = noise_of[k]
+        reach2 = 4.0 * (radius + noise) ** 2
         best = np.zeros((n_sectors, n_pieces))  # max over points of cos θ*
         zs = np.empty(n_pieces + 1)
         cs = np.empty(n_pieces + 1)
@@ -223,7 +239,6 @@ def tilt_limits_3d(directions, ranges, free_len, rays, col, row, rep, noise, rad
     return gamma
 
 
-@numba.njit(cache=True)
 def tilt_limits_2d(directions, ranges, free_len, rays, noise, radius, window):
     """Tilt limits (towards +90° and towards −90° of u) of the disc normals at each ray's hit (2D).
 
@@ -233,13 +248,21 @@ def tilt_limits_2d(directions, ranges, free_len, rays, noise, radius, window):
     points only loosens the limits). A limit is the smallest θ* of
     :func:`_cos_theta_star` over the points on that side, for both range ends.
     Returns (limit_pos, limit_neg) for ``rays``, π/2 where nothing bounds the tilt.
+    ``noise`` is ε for every ray, or (len(rays),) one ε per ray of ``rays``.
     """
+    return _tilt_limits_2d(directions, ranges, free_len, rays, _per_ray(noise, len(rays)),
+                           radius, window)
+
+
+@numba.njit(cache=True)
+def _tilt_limits_2d(directions, ranges, free_len, rays, noise_of, radius, window):
     n = directions.shape[0]
     m = rays.shape[0]
     lim_pos = np.full(m, _HALF_PI)
     lim_neg = np.full(m, _HALF_PI)
     for k in range(m):
         i = rays[k]
+        noise = noise_of[k]
         u0, u1 = directions[i, 0], directions[i, 1]
         r = ranges[i]
         best_pos, best_neg = 0.0, 0.0  # largest cos θ* per side (0: no limit)

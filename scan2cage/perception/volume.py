@@ -23,6 +23,12 @@ directions; a voxel is in P⁻ when every cell its footprint (bounding box of
 its projected corners, a superset of its directions) touches holds an
 interval covering the voxel's distance range from the sensor.
 
+Range noise: each ray's ε is the larger of the declared range noise and the
+ray's own bound when its frame carries one (``RayBundle.range_noise``, e.g.
+the per-point ε of multi-view points; :func:`~scan2cage.perception.assumptions.ray_noise`):
+its free segment, its hit interval [r − ε, r + ε] and the tilt limits of its
+balls all use that ε, so a loose ray carves and certifies less than the others.
+
 Height cut: voxels entirely below ``z_cut`` leave P⁺, voxels reaching below
 it leave P⁻. The bounds then describe P_true ∩ {z ≥ z_cut}: a declared split
 of the scene (object above the table top), sound for caging with fingers
@@ -41,7 +47,7 @@ from scipy import ndimage
 
 from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.ingest.records import RayBundle
-from scan2cage.perception.assumptions import NUMERIC_MARGIN, SensorAssumptions
+from scan2cage.perception.assumptions import NUMERIC_MARGIN, SensorAssumptions, ray_noise
 from scan2cage.perception.bounds import Bounds, PointReservoir, validate_roi
 from scan2cage.perception.direction_maps import (
     FaceMap,
@@ -404,15 +410,18 @@ class VolumeCarver:
         self.counts = {"frames": 0, "rays": 0, "returns": 0, "bands": 0, "faces": 0}
         self.timings = {"maps_s": 0.0, "free_s": 0.0, "occupied_s": 0.0}
 
-    def _free_lengths(self, b: RayBundle, ret: np.ndarray, fin: np.ndarray) -> np.ndarray:
+    def _free_lengths(self, b: RayBundle, ret: np.ndarray, fin: np.ndarray,
+                      eps: np.ndarray) -> np.ndarray:
         r = np.asarray(b.ranges, dtype=float)
-        free = np.where(ret, r - self.a.range_noise - NUMERIC_MARGIN, np.nan)
-        if self.a.no_return_is_free:
-            if not math.isfinite(b.max_range):
-                raise InvalidInput(f"{b.source}: no_return_is_free needs the sensor's finite "
-                                   f"max range; this frame has none (give max_range)")
-            free = np.where(~ret & fin, b.max_range - self.a.range_noise - NUMERIC_MARGIN, free)
-        return np.where(free > 0, free, np.nan)
+        with np.errstate(invalid="ignore"):
+            free = np.where(ret, r - eps - NUMERIC_MARGIN, np.nan)
+            if self.a.no_return_is_free:
+                if not math.isfinite(b.max_range):
+                    raise InvalidInput(f"{b.source}: no_return_is_free needs the sensor's "
+                                       f"finite max range; this frame has none (give "
+                                       f"max_range)")
+                free = np.where(~ret & fin, b.max_range - eps - NUMERIC_MARGIN, free)
+            return np.where(free > 0, free, np.nan)
 
     def add(self, b: RayBundle) -> None:
         """Carve one frame and mark its returns' certainly-occupied voxels."""
@@ -426,23 +435,25 @@ class VolumeCarver:
         with np.errstate(invalid="ignore"):
             ret = fin & np.isfinite(r) & (r > 0) & (r <= b.max_range)
         dirs = np.where(fin[:, None], dirs, 0.0)
-        free = self._free_lengths(b, ret, fin)
+        eps = ray_noise(a, b.range_noise, len(r), b.source)
+        free = self._free_lengths(b, ret, fin, eps)
         hit = o + np.where(ret, r, 0.0)[:, None] * dirs
-        big_r, eps = a.min_thickness / 2, a.range_noise
-        reach = 2 * big_r + eps + a.voxel_size
-        lo = np.asarray(self.roi[:3]) - reach
-        hi = np.asarray(self.roi[3:]) + reach
+        big_r = a.min_thickness / 2
+        certifies = ret & (eps < big_r)  # a ray with ε ≥ t/2 certifies nothing
+        reach = 2 * big_r + np.where(certifies, eps, 0.0) + a.voxel_size
+        lo = np.asarray(self.roi[:3]) - reach[:, None]
+        hi = np.asarray(self.roi[3:]) + reach[:, None]
         if self.z_cut is not None:  # certain sets lie within 2R + ε of the hit
-            lo[2] = max(lo[2], self.z_cut - reach)
-        near_roi = ret & np.all((hit >= lo) & (hit <= hi), axis=1)
-        shrink = a.pose_margin(float(np.max(r[near_roi], initial=0.0)) + reach) + NUMERIC_MARGIN
+            lo[:, 2] = np.maximum(lo[:, 2], self.z_cut - reach)
+        near_roi = certifies & np.all((hit >= lo) & (hit <= hi), axis=1)
+        shrink = a.pose_margin(float(np.max((r + reach)[near_roi], initial=0.0))) + NUMERIC_MARGIN
         delta_free = a.pose_margin(float(np.nanmax(free, initial=0.0)))
         rho_p = self.rho_p - delta_free
         faces = face_maps(dirs, np.isfinite(free), b.image_shape)
         t1 = time.perf_counter()
         self.timings["maps_s"] += t1 - t0
         for face in faces:
-            self._add_face(face, o, dirs, r, free, near_roi, rho_p, shrink)
+            self._add_face(face, o, dirs, r, eps, free, near_roi, rho_p, shrink)
         tf = time.perf_counter()
         if rho_p > 0:
             _end_pass(self.covered, self.ext.origin, a.voxel_size, o, dirs, free, rho_p)
@@ -458,11 +469,11 @@ class VolumeCarver:
         self.counts["returns"] += int(ret.sum())
         self.counts["faces"] += len(faces)
 
-    def _add_face(self, face: FaceMap, o, dirs, r, free, near_roi, rho_p, shrink) -> None:
+    def _add_face(self, face: FaceMap, o, dirs, r, eps, free, near_roi, rho_p, shrink) -> None:
         a = self.a
         t0 = time.perf_counter()
         width, height = int(face.params[13]), int(face.params[14])
-        big_r, eps = a.min_thickness / 2, a.range_noise
+        big_r = a.min_thickness / 2
         todo = near_roi[face.rays]
         seg, rep = _segment_maps(width, height, face.col, face.row, face.rays, free)
         near = far = None
@@ -473,8 +484,8 @@ class VolumeCarver:
             steps = np.array(sorted({*_NEAR_STEPS, *(max(1, round(f * big_r / footprint))
                                                     for f in _FAR_STEPS)}))
             gamma = tilt_limits_3d(dirs, r, free, rays, face.col[sel], face.row[sel], rep,
-                                   eps, big_r, steps, _SECTORS, _PIECES)
-            lams = r[rays][:, None] + eps * np.linspace(-1.0, 1.0, _PIECES + 1)
+                                   eps[rays], big_r, steps, _SECTORS, _PIECES)
+            lams = r[rays][:, None] + eps[rays][:, None] * np.linspace(-1.0, 1.0, _PIECES + 1)
             slot = _slots(width, height, face.col[sel], face.row[sel], 2)
             near, far = _band_maps(face.params, face.g[sel], slot, lams, np.cos(gamma),
                                    np.sin(gamma), big_r, shrink)
