@@ -21,7 +21,8 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.errors import InvalidInput
 
-__all__ = ["Grid", "GridSet", "mask_polygons", "voxel_mesh", "well_composed"]
+__all__ = ["Grid", "GridSet", "mask_polygons", "unknown_fraction", "voxel_mesh",
+           "well_composed"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,40 @@ class Grid:
             shape[axis] = -1
             ok &= fits.reshape(shape)
         return ok
+
+    def overlap(self, box: tuple[float, ...]) -> np.ndarray:
+        """Per cell, the fraction of its area / volume that lies inside ``box`` (mins then maxs).
+
+        >>> Grid.covering((0, 0, 1, 0.45), 0.1).overlap((0, 0, 1, 0.45))[0].round(6).tolist()
+        [1.0, 1.0, 1.0, 1.0, 0.5]
+        """
+        d = self.dimension
+        out = np.ones(self.shape)
+        for axis in range(d):
+            lo = self.origin[axis] + self.cell * np.arange(self.shape[axis])
+            inside = np.minimum(lo + self.cell, box[d + axis]) - np.maximum(lo, box[axis])
+            shape = [1] * d
+            shape[axis] = -1
+            out = out * (np.clip(inside, 0.0, self.cell) / self.cell).reshape(shape)
+        return out
+
+
+def unknown_fraction(outer: np.ndarray, inner: np.ndarray, grid: Grid,
+                     box: tuple[float, ...]) -> float:
+    """The share of ``box`` (the ROI) in P⁺ but not in P⁻, in [0, 1].
+
+    Cells reaching past the ROI count only with their part inside it, so a
+    P⁺ that fills the whole grid gives exactly 1.
+
+    >>> g = Grid.covering((0, 0, 1, 0.45), 0.1)
+    >>> full, empty = np.ones(g.shape, bool), np.zeros(g.shape, bool)
+    >>> unknown_fraction(full, empty, g, (0, 0, 1, 0.45))
+    1.0
+    """
+    d = grid.dimension
+    measure = float(np.prod([box[d + i] - box[i] for i in range(d)]))
+    part = float(grid.overlap(box)[outer & ~inner].sum()) * grid.cell ** d
+    return min(max(part / measure, 0.0), 1.0)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.ingest.records import PlanarScan
 from scan2cage.perception.assumptions import NUMERIC_MARGIN, SensorAssumptions, ray_noise
 from scan2cage.perception.bounds import Bounds, PointReservoir, validate_roi
-from scan2cage.perception.grid import Grid, GridSet
+from scan2cage.perception.grid import Grid, GridSet, unknown_fraction
 from scan2cage.perception.tangent_balls import lens_centres, tilt_limits_2d
 
 __all__ = ["PlanarCarver", "fan_wedges", "planar_bounds", "scan_lenses"]
@@ -384,7 +384,6 @@ class PlanarCarver:
                 f"the scans contradict the assumptions: {int(conflict.sum())} cells are both "
                 f"certainly occupied and seen through (free); increase range_noise, "
                 f"min_thickness or the pose errors")
-        cell_area = self.grid.cell ** 2
         inner = GridSet(self.grid, self.occupied & self.grid.inside(self.roi))
         # P⁺ holds every observed point: a measured point may lie up to ε in front of the
         # surface, in space other beams carved, so its cell is kept (counted in the report)
@@ -397,8 +396,7 @@ class PlanarCarver:
             "roi_area_m2": (x1 - x0) * (y1 - y0),
             "inner_area_m2": inner.measure,
             "outer_area_m2": outer.measure,
-            "unknown_fraction": float((outer.mask & ~inner.mask).sum()) * cell_area
-            / ((x1 - x0) * (y1 - y0)),
+            "unknown_fraction": unknown_fraction(outer.mask, inner.mask, self.grid, self.roi),
             "cells_kept_for_returns": stray,
             "timings_s": dict(self.timings),
         }

@@ -13,7 +13,7 @@ import numpy as np
 
 from scan2cage.errors import InvalidInput
 from scan2cage.perception.bounds import Bounds
-from scan2cage.perception.grid import Grid, GridSet
+from scan2cage.perception.grid import Grid, GridSet, unknown_fraction
 
 __all__ = ["slice_bounds"]
 
@@ -48,7 +48,7 @@ def slice_bounds(bounds: Bounds, z: float, thickness: float) -> Bounds:
         "roi_area_m2": area,
         "inner_area_m2": float(inner.sum()) * v * v,
         "outer_area_m2": float(outer.sum()) * v * v,
-        "unknown_fraction": float((outer & ~inner).sum()) * v * v / area,
+        "unknown_fraction": unknown_fraction(outer, inner, flat, (x0, y0, x1, y1)),
         "from_3d": bounds.stats,
     }
     pts = bounds.points

@@ -56,7 +56,7 @@ from scan2cage.perception.direction_maps import (
     round_f32,
     square_query,
 )
-from scan2cage.perception.grid import Grid, GridSet, well_composed
+from scan2cage.perception.grid import Grid, GridSet, unknown_fraction, well_composed
 from scan2cage.perception.tangent_balls import depth_band, tilt_limits_3d
 
 __all__ = ["VolumeCarver", "volume_bounds"]
@@ -553,7 +553,7 @@ class VolumeCarver:
             "roi_volume_m3": vol,
             "inner_volume_m3": float(inner.sum()) * cell,
             "outer_volume_m3": float(outer.sum()) * cell,
-            "unknown_fraction": float((outer & ~inner).sum()) * cell / vol,
+            "unknown_fraction": unknown_fraction(outer, inner, self.grid, self.roi),
             "mesh_repair": {"outer_voxels_added": grown, "inner_voxels_removed": removed},
             "cells_kept_for_returns": stray,
             "timings_s": {**self.timings, "finish_s": time.perf_counter() - t0},
