@@ -10,12 +10,12 @@ carry the reconstruction report under ``"multiview"``.
 The assumptions the carving rests on are the user's, with three values
 derived from the images (and written in the result's ``assumptions``):
 
-* ``range_noise`` = the largest ε among the points kept (the carver applies
-  one ε to every ray; each RayBundle also carries its own ``range_noise``
-  for a carver that honours it). So points with ε above
-  ``max_carving_noise_m`` (default 0.45·t, below the t/2 any P⁻ needs) or
-  above the ``carving_noise_quantile`` of all ε are left out: a few loose
-  points would otherwise loosen every ray;
+* ``range_noise`` = the smallest ε among the points kept: each RayBundle
+  carries every ray's own ε in ``range_noise`` and the carver uses
+  max(``range_noise``, own ε) per ray, so each ray gets exactly its point's
+  ε. Points with ε above ``max_carving_noise_m`` (default 0.45·t, below the
+  t/2 any P⁻ needs) or above the ``carving_noise_quantile`` of all ε are
+  left out;
 * ``pose_error_translation`` = the declared one plus the alignment residual
   (mapping path);
 * ``pose_error_rotation`` = the declared one (plus the alignment residual)
@@ -181,8 +181,8 @@ def _bounded_points(model: SparseModel, opts: MultiviewOptions, a: SensorAssumpt
     points = points.drop(contour, owner, "seen through by another camera")
     bundles, lateral = ray_bundles(model, points, opts.max_grid_side)
     kept = points.eps[points.usable]
-    carving = dataclasses.replace(
-        a, range_noise=float(kept.max()) if len(kept) else 0.0,
+    carving = dataclasses.replace(  # every ray carries its own ε; this is the least of them
+        a, range_noise=float(kept.min()) if len(kept) else 0.0,
         pose_error_translation=e_t, pose_error_rotation=e_r + lateral)
     return points, carving, bundles
 
@@ -209,6 +209,6 @@ def _report(rays: MultiviewRays) -> dict[str, Any]:
         "cameras_with_rays": len(rays.bundles),
         "keypoint_bound_px_max": float(np.max(opts.errors.pixel_bounds(
             model.track_scale[points.used]), initial=0.0)),
-        "note": ("the carver applies one range_noise (the largest ε kept) to every ray; "
-                 "each RayBundle also carries its own ε in range_noise"),
+        "note": ("each ray is carved with its own point's ε (point_error_m); "
+                 "carving_assumptions.range_noise is the smallest of them"),
     }
