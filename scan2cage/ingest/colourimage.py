@@ -44,15 +44,27 @@ class CameraView:
     pose: np.ndarray  # (4, 4) optical frame → fixed frame
 
 
-def decode_colour(message: Any) -> np.ndarray:
-    """(H, W, 3) uint8 RGB pixels of an Image or a CompressedImage (one with ``format``)."""
+def decode_colour(message: Any, source: str = "the message") -> np.ndarray:
+    """(H, W, 3) uint8 RGB pixels of an Image or a CompressedImage (one with ``format``).
+
+    ``source`` names the message in errors (Pillow would name its in-memory buffer).
+
+    >>> from types import SimpleNamespace as NS
+    >>> try:
+    ...     decode_colour(NS(format="png", data=b"oops"), "/cam#4")
+    ... except UnsupportedMessage as err:
+    ...     print(str(err).split(": ")[1])
+    cannot identify image file '/cam#4'
+    """
     if hasattr(message, "format"):
+        buffer = io.BytesIO(as_bytes(message.data))
         try:
-            with PILImage.open(io.BytesIO(as_bytes(message.data))) as picture:
+            with PILImage.open(buffer) as picture:
                 return np.asarray(picture.convert("RGB"))
         except (OSError, ValueError, PILImage.DecompressionBombError) as err:
+            reason = str(err).replace(repr(buffer), repr(source))
             raise UnsupportedMessage(
-                f"CompressedImage format {message.format!r} cannot be decoded: {err}"
+                f"CompressedImage format {message.format!r} cannot be decoded: {reason}"
             ) from err
     encoding = str(message.encoding)
     if encoding not in COLOUR_ENCODINGS:
@@ -71,7 +83,7 @@ def read_colour_image(message: Any, camera: CameraModel, pose: np.ndarray,
     """A colour (Compressed)Image, its camera and its pose in the fixed frame → CameraView."""
     stamp, frame = header_of(message)
     try:
-        image = decode_colour(message)
+        image = decode_colour(message, source)
     except UnsupportedMessage as err:
         raise UnsupportedMessage(f"{source}: {err}") from err
     if image.shape[:2] != (camera.height, camera.width):
