@@ -7,7 +7,8 @@ world → camera at the same stamp (one photo a second). ``transform_matrix``
 is camera-to-world in OpenGL/NeRF axes (x right, y up, z backwards); ROS's
 optical frame is x right, y down, z forward, so its rotation is the NeRF one
 times diag(1, -1, -1). The scale is COLMAP's (arbitrary): the scene metadata
-says so.
+says so. ``cx``/``cy`` come from COLMAP, whose top-left pixel centre is at
+(0.5, 0.5); ROS puts it at (0, 0), so CameraInfo gets them minus 0.5.
 
 Usage: ``python datasets/convert_fox.py path/to/fox fox.mcap``
 """
@@ -23,6 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from scan2cage.errors import InvalidInput
+from scan2cage.ingest.camera import COLMAP_PIXEL_OFFSET
 from scan2cage.ingest.writer import Ros2LogWriter
 
 __all__ = ["NERF_TO_OPTICAL", "camera_info", "convert", "main", "optical_pose"]
@@ -46,8 +48,14 @@ def optical_pose(transform_matrix: list[list[float]]) -> np.ndarray:
 
 
 def camera_info(meta: dict, header: dict) -> dict:
-    """A CameraInfo message (dict) from transforms.json's intrinsics."""
-    k = [meta["fl_x"], 0.0, meta["cx"], 0.0, meta["fl_y"], meta["cy"], 0.0, 0.0, 1.0]
+    """A CameraInfo message (dict) from transforms.json's intrinsics (ROS pixel centres).
+
+    >>> camera_info({"fl_x": 2.0, "fl_y": 2.0, "cx": 320.0, "cy": 240.0, "w": 640, "h": 480},
+    ...             {})["k"][2::3][:2]
+    [319.5, 239.5]
+    """
+    cx, cy = meta["cx"] - COLMAP_PIXEL_OFFSET, meta["cy"] - COLMAP_PIXEL_OFFSET
+    k = [meta["fl_x"], 0.0, cx, 0.0, meta["fl_y"], cy, 0.0, 0.0, 1.0]
     return {
         "header": header, "height": int(meta["h"]), "width": int(meta["w"]),
         "distortion_model": "plumb_bob",

@@ -71,8 +71,9 @@ def test_fox_photos_convert_with_optical_poses(tmp_path):
         # ROS optical axes: x right = NeRF x, y down = -NeRF y, z forward = -NeRF z.
         for axis, sign in ((0, 1), (1, -1), (2, -1)):
             assert np.allclose(view.pose[:3, axis], sign * nerf[:3, axis], atol=1e-6)
-        assert np.allclose(view.camera.k, [[meta["fl_x"], 0, meta["cx"]],
-                                           [0, meta["fl_y"], meta["cy"]], [0, 0, 1]])
+        # COLMAP's principal point, in ROS pixels (centre of the top-left pixel at 0, 0)
+        assert np.allclose(view.camera.k, [[meta["fl_x"], 0, meta["cx"] - 0.5],
+                                           [0, meta["fl_y"], meta["cy"] - 0.5], [0, 0, 1]])
     assert views[0].camera.d[:4] == (meta["k1"], meta["k2"], meta["p1"], meta["p2"])
     with open_log(path) as log:
         first = next(iter(log.messages(["/camera/image_raw/compressed"])))

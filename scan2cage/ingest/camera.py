@@ -1,7 +1,10 @@
 """Camera models from ``sensor_msgs/CameraInfo``: pixel centres → unit rays in the optical frame.
 
 The optical frame is ROS's: x right, y down, z forward; pixel (u, v) = (column,
-row) has its centre at integer coordinates. Distortion models: ``plumb_bob``
+row) has its centre at integer coordinates. COLMAP puts the centre of the
+top-left pixel at (0.5, 0.5): :meth:`CameraModel.colmap_camera` shifts the
+principal point by ``COLMAP_PIXEL_OFFSET`` and COLMAP keypoints come back by
+subtracting it. Distortion models: ``plumb_bob``
 and ``rational_polynomial`` (k1 k2 p1 p2 k3 [k4 k5 k6]) and ``equidistant``
 (fisheye k1..k4); pixels are undistorted by Newton's method, and pixels where
 it does not converge, or lands beyond the fold of the model (where it stops
@@ -24,11 +27,13 @@ import numpy as np
 from scan2cage.errors import UnsupportedMessage
 from scan2cage.ingest.fields import field as msg_field
 
-__all__ = ["CameraModel", "camera_model_from_info", "distort"]
+__all__ = ["COLMAP_PIXEL_OFFSET", "CameraModel", "camera_model_from_info", "distort"]
 
 _RADIAL_TANGENTIAL = ("plumb_bob", "rational_polynomial")
 _MODELS = (*_RADIAL_TANGENTIAL, "equidistant", "", "none")
 _CONVERGED = 1e-10  # normalised-coordinate residual of a converged undistortion
+#: COLMAP pixel coordinates minus ROS ones (COLMAP: top-left pixel centre at (0.5, 0.5)).
+COLMAP_PIXEL_OFFSET = 0.5
 
 
 @dataclass(frozen=True)
@@ -71,8 +76,16 @@ class CameraModel:
         return c
 
     def colmap_camera(self) -> tuple[str, list[float]]:
-        """The equivalent COLMAP camera model name and parameters (for pycolmap)."""
-        focal = [float(v) for v in (self.k[0, 0], self.k[1, 1], self.k[0, 2], self.k[1, 2])]
+        """The equivalent COLMAP camera model name and parameters (for pycolmap), in COLMAP's
+        pixel convention: the principal point is shifted by ``COLMAP_PIXEL_OFFSET``.
+
+        >>> CameraModel(640, 480, np.array([[500.0, 0, 319.5], [0, 500, 239.5], [0, 0, 1]])
+        ...             ).colmap_camera()
+        ('OPENCV', [500.0, 500.0, 320.0, 240.0, 0.0, 0.0, 0.0, 0.0])
+        """
+        focal = [float(v) for v in (self.k[0, 0], self.k[1, 1],
+                                    self.k[0, 2] + COLMAP_PIXEL_OFFSET,
+                                    self.k[1, 2] + COLMAP_PIXEL_OFFSET)]
         if self.distortion_model == "equidistant":
             return "OPENCV_FISHEYE", focal + self._coefficients(4).tolist()
         c = self._coefficients(8).tolist()
@@ -128,7 +141,7 @@ def _undistort(distorted: np.ndarray, c: np.ndarray, iterations: int = 30) -> np
     # orientation kept (Jacobian determinant > 0).
     jx, jy = _jacobian(x, c)
     det = jx[..., 0] * jy[..., 1] - jy[..., 0] * jx[..., 1]
-    unfolded = np.hypot(x[..., 0], x[..., 1]) < _fold_radius(c)
+    unfolded = np.hypot(x[..., 0], x[..., 1]) < _fold_radius(tuple(c.tolist()))
     bad = ~((np.linalg.norm(distort(x, c) - distorted, axis=-1) < _CONVERGED)
             & (det > 0) & unfolded)
     x[bad] = np.nan
@@ -142,9 +155,13 @@ def _jacobian(x: np.ndarray, c: np.ndarray, h: float = 1e-7) -> tuple[np.ndarray
             (distort(x + hy, c) - distort(x - hy, c)) / (2 * h))
 
 
-def _fold_radius(c: np.ndarray, reach: float = 10.0, step: float = 1e-4) -> float:
+@functools.lru_cache(maxsize=32)
+def _fold_radius(c: tuple[float, ...], reach: float = 10.0, step: float = 1e-4) -> float:
     """The smallest undistorted radius (up to ``reach``) where r ↦ r·radial(r) stops
-    increasing: beyond it the model is not one-to-one. inf if it increases throughout."""
+    increasing: beyond it the model is not one-to-one. inf if it increases throughout.
+
+    Cached per coefficient tuple: it samples 10⁵ radii, and ``CameraModel.rays`` is
+    called for every batch of keypoints of a camera."""
     r = np.arange(0.0, reach, step)
     r2 = r * r
     k1, k2, _, _, k3, k4, k5, k6 = c

@@ -20,7 +20,8 @@ median epipolar error of the verified matches under the TF poses (see
 
 Pixel coordinates here follow ROS (pixel centres at integers); COLMAP puts
 the upper-left pixel's centre at (0.5, 0.5), so principal points get +0.5 on
-the way in and keypoints −0.5 on the way out. Work happens in a temporary
+the way in (:meth:`~scan2cage.ingest.camera.CameraModel.colmap_camera`) and
+keypoints −0.5 on the way out. Work happens in a temporary
 directory that is always removed.
 """
 
@@ -40,14 +41,13 @@ import pycolmap
 from PIL import Image
 
 from scan2cage.errors import InvalidInput
-from scan2cage.ingest.camera import CameraModel
+from scan2cage.ingest.camera import COLMAP_PIXEL_OFFSET, CameraModel
 from scan2cage.ingest.colourimage import CameraView
 from scan2cage.multiview.epipolar import pair_epipolar_errors
 
 __all__ = ["PATHS", "SfmOptions", "SparseModel", "reconstruct"]
 
 PATHS = ("auto", "known_poses", "mapping")
-_COLMAP_PIXEL_OFFSET = 0.5  # COLMAP pixel centre convention minus ROS's
 
 
 @dataclass(frozen=True)
@@ -186,11 +186,8 @@ def _write_images(views: tuple[CameraView, ...], folder: Path) -> list[str]:
 
 
 def _colmap_camera(model: CameraModel, camera_id: int) -> pycolmap.Camera:
-    """The pycolmap camera of a ROS camera model (principal point shifted to COLMAP's pixels)."""
+    """The pycolmap camera of a ROS camera model (principal point in COLMAP's pixels)."""
     name, params = model.colmap_camera()
-    params = list(params)
-    params[2] += _COLMAP_PIXEL_OFFSET
-    params[3] += _COLMAP_PIXEL_OFFSET
     if name == "OPENCV" and not any(params[4:]):
         name, params = "PINHOLE", params[:4]
     camera = pycolmap.Camera(model=name, width=model.width, height=model.height,
@@ -250,7 +247,7 @@ def _verified_matches(db: pycolmap.Database, index_of: dict[int, int],
                       keypoints: dict[int, np.ndarray], min_inliers: int
                       ) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
     """(i, j) → ROS pixel coordinates (k, 2) in view i and view j of the verified matches."""
-    pixels = {i: k[:, :2] - _COLMAP_PIXEL_OFFSET for i, k in keypoints.items()}
+    pixels = {i: k[:, :2] - COLMAP_PIXEL_OFFSET for i, k in keypoints.items()}
     out = {}
     for pair_id, geometry in zip(*db.read_two_view_geometries(), strict=True):
         inliers = np.asarray(geometry.inlier_matches)
@@ -406,5 +403,5 @@ def _tracks(rec: pycolmap.Reconstruction, index_of: dict[int, int],
         error[sel] = np.linalg.norm(projected - pixel[sel], axis=1)
     start = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
     views = np.array([index_of[int(i)] for i in images_arr], dtype=np.int64)
-    return (xyz, start, views, pixel - _COLMAP_PIXEL_OFFSET,
+    return (xyz, start, views, pixel - COLMAP_PIXEL_OFFSET,
             np.asarray(scales, dtype=float), error)
