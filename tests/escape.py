@@ -5,8 +5,10 @@ pieces); a move is a straight segment per finger, valid if no finger's segment
 enters a piece and the dispersion stays ≤ the level (dispersion is convex along
 a straight move, so checking the two ends is enough). The tree grows from a
 formation with random moves — towards a random formation from the nearest
-node, translating the whole formation, moving one finger, spreading or
-squeezing it about its centroid — and a second tree grows from collapsed
+node, translating the whole formation (optionally half the time along an edge
+of the object: sliding along it, which in 3D threads narrow passages such as
+fingers spread just wide enough to pass a dumbbell's head), moving one finger,
+spreading or squeezing it about its centroid — and a second tree grows from collapsed
 formations (all fingers at one free point, where dispersion 0 lets them leave);
 each new node tries to walk straight to the other tree. Joining the trees, or
 reaching a formation whose fingers can collapse along straight segments, means
@@ -108,7 +110,7 @@ def _nearest(nodes, count, x):
 
 
 @njit(cache=True)
-def _extend(nodes, count, level, A, b, off, corners, lo, hi, W, step, new):
+def _extend(nodes, count, level, A, b, off, corners, lo, hi, W, step, new, slides):
     """Grow the tree by one random move (see module doc); return the new count."""
     phi, eta = new.shape
     action = np.random.random()
@@ -136,6 +138,11 @@ def _extend(nodes, count, level, A, b, off, corners, lo, hi, W, step, new):
         direction *= 0.25 * step / np.sqrt(np.sum(direction * direction))
         move = np.zeros((phi, eta))
         if action < 0.55:  # translate the whole formation: dispersion unchanged
+            if slides.shape[0] > 0 and np.random.random() < 0.5:  # along an object edge
+                e = np.random.randint(slides.shape[0])
+                sign = 1.0 if np.random.random() < 0.5 else -1.0
+                for q in range(eta):
+                    direction[q] = sign * 0.25 * step * slides[e, q]
             for j in range(phi):
                 move[j] = direction
         elif action < 0.75:  # move one finger
@@ -195,7 +202,7 @@ def _connect(x, other, count, level, A, b, off, W, step):
 
 
 @njit(cache=True)
-def _search(start, level, A, b, off, corners, lo, hi, W, seed, iterations, step):
+def _search(start, level, A, b, off, corners, lo, hi, W, seed, iterations, step, slides):
     """Bidirectional search: a tree from ``start`` and one from collapsed formations."""
     np.random.seed(seed)
     phi, eta = start.shape
@@ -218,13 +225,15 @@ def _search(start, level, A, b, off, corners, lo, hi, W, seed, iterations, step)
     for it in range(iterations):
         if it % 2 == 0:
             before = n_grow
-            n_grow = _extend(grow, n_grow, level, A, b, off, corners, lo, hi, W, step, new)
+            n_grow = _extend(grow, n_grow, level, A, b, off, corners, lo, hi, W, step, new,
+                             slides)
             if n_grow > before and (_collapsible(new, A, b, off)
                                     or _connect(new, goal, n_goal, level, A, b, off, W, step)):
                 return True
         else:
             before = n_goal
-            n_goal = _extend(goal, n_goal, level, A, b, off, corners, lo, hi, W, step, new)
+            n_goal = _extend(goal, n_goal, level, A, b, off, corners, lo, hi, W, step, new,
+                             slides)
             if n_goal > before and _connect(new, grow, n_grow, level, A, b, off, W, step):
                 return True
     return False
@@ -232,8 +241,11 @@ def _search(start, level, A, b, off, corners, lo, hi, W, seed, iterations, step)
 
 def escapes(start: np.ndarray, level: float, pieces: list[ConvexPolytope], box: np.ndarray,
             dispersion: Dispersion, seed: int = 0, iterations: int = 20_000,
-            step: float | None = None) -> bool:
-    """True if the search from ``start`` reaches a collapsible formation at dispersion ≤ level."""
+            step: float | None = None, slide: bool = False) -> bool:
+    """True if the search from ``start`` reaches a collapsible formation at dispersion ≤ level.
+
+    ``slide`` adds translations along the pieces' edges (see module doc).
+    """
     A = np.vstack([p.A for p in pieces])
     b = np.concatenate([p.b for p in pieces])
     off = np.zeros(len(pieces) + 1, dtype=np.int64)
@@ -243,4 +255,18 @@ def escapes(start: np.ndarray, level: float, pieces: list[ConvexPolytope], box: 
     return bool(_search(np.asarray(start, dtype=float), float(level), A, b, off, corners,
                         np.asarray(box[0], float), np.asarray(box[1], float),
                         np.ascontiguousarray(dispersion.weights), seed, iterations,
-                        0.08 * size if step is None else step))
+                        0.08 * size if step is None else step,
+                        _edge_directions(pieces) if slide else np.zeros((0, len(box[0])))))
+
+
+def _edge_directions(pieces: list[ConvexPolytope]) -> np.ndarray:
+    """Unit directions of the pieces' edges (vertex pairs on η − 1 common facets)."""
+    out = []
+    for p in pieces:
+        scale = float(np.ptp(p.vertices, axis=0).max())
+        on = np.abs(p.vertices @ p.A.T - p.b) <= 1e-9 * scale
+        common = on.astype(int) @ on.T.astype(int)
+        for i, j in zip(*np.nonzero(np.triu(common >= p.dimension - 1, 1)), strict=True):
+            d = p.vertices[j] - p.vertices[i]
+            out.append(d / np.linalg.norm(d))
+    return np.array(out).reshape(-1, pieces[0].dimension)
