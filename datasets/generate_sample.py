@@ -31,13 +31,15 @@ from scan2cage.synthetic.logs import (
     write_lidar3d_log,
     write_planar_log,
 )
-from scan2cage.synthetic.sensors import PinholeCamera, RangeNoise, SphericalLidar
+from scan2cage.synthetic.sensors import PinholeCamera, PlanarLidar, RangeNoise, SphericalLidar
 from scan2cage.synthetic.viewpoints import PoseNoise, random_poses, ring_poses
 
 SAMPLE_DIR = Path(__file__).resolve().parent / "sample"
 SIZE_BUDGET_BYTES = 20 * 1024 * 1024
 
 NOISE_2D = RangeNoise(sigma_m=0.001, bound_m=0.003, dropout_rate=0.01)
+FINE_NOISE_2D = RangeNoise(sigma_m=0.0002, bound_m=0.0006, dropout_rate=0.01)
+FINE_LIDAR = PlanarLidar(angle_increment=math.radians(0.1))
 NOISE_3D = RangeNoise(sigma_m=0.001, bound_m=0.003, dropout_rate=0.005)
 SCAN_HEIGHT_M = 0.2  # planar lidar height above the floor
 STAND = Tabletop(x=0.40, y=-0.10, z=0.75, yaw=0.5)  # tabletop placement of the 3D objects
@@ -66,12 +68,14 @@ def _centre3d(name: str) -> np.ndarray:
 
 def _planar(name: str, poses_of: Callable[[np.ndarray], list[np.ndarray]],
             placement: tuple[float, float, float], seed: int, views: str,
-            pose_noise: PoseNoise = NO_PLANAR_POSE_NOISE) -> Callable[[Path], LogSummary]:
+            pose_noise: PoseNoise = NO_PLANAR_POSE_NOISE, noise: RangeNoise = NOISE_2D,
+            lidar: PlanarLidar | None = None) -> Callable[[Path], LogSummary]:
     def write(path: Path) -> LogSummary:
         centre = np.array([placement[0], placement[1], SCAN_HEIGHT_M])
+        extra = {"lidar": lidar} if lidar is not None else {}
         return write_planar_log(path, objects2d.make_object2d(name), poses_of(centre),
-                                placement=placement, noise=NOISE_2D, pose_noise=pose_noise,
-                                seed=seed, views=views)
+                                placement=placement, noise=noise, pose_noise=pose_noise,
+                                seed=seed, views=views, **extra)
     return write
 
 
@@ -89,6 +93,11 @@ def _samples() -> list[Sample]:
     return [
         Sample("dumbbell_ring8.mcap", "2D dumbbell, LaserScan from 8 poses on a 0.5 m ring",
                _planar("dumbbell", _ring(0.5, 8), (0.30, 0.10, 0.4), 1, "ring(8, r=0.5 m)")),
+        Sample("dumbbell_fine_ring12.mcap",
+               "2D dumbbell, fine LaserScan (0.1°, noise ≤ 0.6 mm) from 12 poses on a 0.3 m "
+               "ring: dense and precise enough for P⁻ to close around the neck",
+               _planar("dumbbell", _ring(0.3, 12), (0.30, 0.10, 0.4), 12, "ring(12, r=0.3 m)",
+                       noise=FINE_NOISE_2D, lidar=FINE_LIDAR)),
         Sample("u_shape_ring12.mcap", "2D U shape, LaserScan from 12 poses on a 0.45 m ring",
                _planar("u_shape", _ring(0.45, 12, start_deg=15), (0.0, 0.0, 0.3), 2,
                        "ring(12, r=0.45 m)")),

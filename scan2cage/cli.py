@@ -255,6 +255,169 @@ def _run_query(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_run_parameters(p: argparse.ArgumentParser) -> None:
+    """The parameters of one object's pipeline (run, batch); unset flags fall back to the
+    config file, then the log's metadata, then defaults — each value's source is recorded."""
+    from scan2cage.app.config import ASSUMPTION_NAMES, RUN_DEFAULTS
+
+    p.add_argument("--config", type=Path, metavar="FILE.toml", help="parameters from a TOML "
+                   "file: run parameters at the top level (names as the flags, with _), the "
+                   "assumptions in an [assumptions] table; flags win")
+    g = p.add_argument_group("caging")
+    g.add_argument("--fingers", type=_positive_int, help=f"number of point fingers φ ≥ 2 "
+                   f"(default {RUN_DEFAULTS['fingers']})")
+    g.add_argument("--dispersion", choices=("pairwise", "ring"), help="pairwise (default) or "
+                   "ring dispersion")
+    g.add_argument("--ceiling", type=_positive_float, help="largest dispersion the gripper "
+                   "reaches (m²): exact below it, much faster")
+    g.add_argument("--margin", type=_positive_float, help="box margin around P⁺ as a fraction "
+                   "of its size (default 0.15; any value gives the same answer)")
+    g.add_argument("--rel-tol", type=_positive_float, help="decisions d < d* use "
+                   "d < d* − rel_tol·scale² (default 1e-9)")
+    g.add_argument("--space", choices=("auto", "3d", "plane"), help="3D logs: cage in 3D "
+                   "('3d'), in the plane at --slice-height ('plane'), or 3D falling back to the "
+                   "plane ('auto', default); the result says which ran")
+    g.add_argument("--slice-height", type=float, metavar="Z", help="height (m, fixed frame) of "
+                   "the plane 3D logs are caged in (default: halfway between the z-cut and the "
+                   "ROI top, else the ROI's middle)")
+    g.add_argument("--slice-thickness", type=float, metavar="H", help="fingers move in a slab "
+                   "this thick around the slice (default 0: the plane)")
+    g.add_argument("--simplify-tolerance", type=float, metavar="TAU", help="2D bounds are "
+                   "simplified by TAU metres, P⁻ only shrinking, P⁺ only growing (default: one "
+                   "grid cell; 0: off)")
+    g.add_argument("--no-audit", dest="audit", action="store_const", const=False,
+                   help="skip the soundness audit against a synthetic log's ground truth")
+    g.add_argument("--audit-samples", type=int, metavar="N", help="formations sampled per "
+                   "caging set for the audit, besides its representative (default 6)")
+    g = p.add_argument_group("bounds")
+    g.add_argument("--roi", type=_box, metavar="BOX", help="region of interest (default: the "
+                   "log's scan2cage.scene metadata)")
+    g.add_argument("--fixed-frame", help="frame of the bounds (default: the scene metadata's, "
+                   "else the TF root)")
+    g.add_argument("--topic", action="append", dest="topics", metavar="TOPIC",
+                   help="read only this topic (repeatable)")
+    g.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
+                   "height (default: a synthetic log's declared table height)")
+    g.add_argument("--max-range", type=float, help="reach of PointCloud2 sensors (default: "
+                   "unlimited)")
+    add_assumption_flags(p)
+    p.set_defaults(**{name: None for name in (*RUN_DEFAULTS, *ASSUMPTION_NAMES)})
+
+
+def _settings(args: argparse.Namespace) -> dict:
+    from scan2cage.app.config import (
+        ASSUMPTION_NAMES,
+        RUN_DEFAULTS,
+        load_config_file,
+        settings_from,
+    )
+
+    flags = {name: getattr(args, name) for name in (*RUN_DEFAULTS, *ASSUMPTION_NAMES)}
+    return settings_from(flags, load_config_file(args.config) if args.config else None)
+
+
+def _add_run(sub) -> None:
+    p = sub.add_parser(
+        "run",
+        help="one log → bounds, caging sets, soundness audit and an HTML report",
+        description="Run the whole pipeline on one recording: ingest → bounds → (3D: slice) → "
+        "simplify → cage the family and P⁻ alone → audit against the ground truth of a "
+        "synthetic log → report. Writes OUT/report.html, OUT/result.json (every parameter "
+        "and assumption with its source), PNGs, the bounds, the family and the cage map "
+        "(cagemap.npz, for 'scan2cage query'). OUT is replaced only when all is written. "
+        "Exit status: 0 ok, 2 the log could not be processed, 3 the soundness audit failed.",
+    )
+    p.add_argument("log", type=Path, help="the recording (.mcap)")
+    p.add_argument("-o", "--output", required=True, type=Path, help="output directory")
+    _add_run_parameters(p)
+    p.set_defaults(run=_run_run)
+
+
+def _run_run(args: argparse.Namespace) -> int:
+    from scan2cage.app.pipeline import run_object
+
+    doc = run_object(args.log, args.output, _settings(args), progress=sys.stderr.isatty())
+    if doc["status"] == "failed":
+        err = doc["error"]
+        print(f"scan2cage run: error: {err['message']}", file=sys.stderr)
+        if not err["expected"]:
+            print(err["traceback"], file=sys.stderr)
+        print(f"failure report: {args.output / 'report.html'}", file=sys.stderr)
+        return 2
+    space = doc["caging_space"]
+    where = f"slice z = {space['z_m']:.4g} m" if space["path"] == "slice" else space["path"]
+    print(f"{doc['object']}: {doc['cage']['count']} caging sets for the family "
+          f"({doc['cage_inner']['count']} for P⁻ alone), caged in {where}, "
+          f"{doc['run_time_s']:.1f} s")
+    for w in doc["warnings"]:
+        print(f"  warning ({w['stage']}): {w['message']}")
+    audit = doc.get("audit")
+    if audit is not None:
+        print(f"soundness audit: {'passed' if audit['passed'] else 'FAILED'} "
+              f"({audit['formations_checked']} formations checked, "
+              f"{audit['true_sets_found']} of {audit['true_sets']} true caging sets found)")
+    print(f"report: {args.output / 'report.html'}")
+    if doc["status"] == "audit_failed":
+        from scan2cage.app.audit import failure_summary
+
+        print(f"scan2cage run: {failure_summary(audit)} (see the report)", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _add_batch(sub) -> None:
+    p = sub.add_parser(
+        "batch",
+        help="every log in a folder tree, in parallel, resumable; then the dataset report",
+        description="Run the pipeline on every *.mcap under DIR, one folder per object in "
+        "OUT/objects/, in parallel processes (--jobs) or on a Dask cluster "
+        "(--dask-scheduler; its workers must see the same files). Up-to-date results (same "
+        "input bytes, parameters and scan2cage version) are kept; a failing log becomes a "
+        "failure row; an interrupted batch leaves no half-written result and resumes where "
+        "it stopped. Ends with OUT/index.html. Exit status: 0 all ok, 1 some log failed, "
+        "3 some soundness audit failed.",
+    )
+    p.add_argument("folder", type=Path, metavar="DIR", help="folder searched for *.mcap logs")
+    p.add_argument("-o", "--output", required=True, type=Path, help="output directory")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes "
+                   "(default 1)")
+    p.add_argument("--dask-scheduler", metavar="ADDRESS", help="run on this dask.distributed "
+                   "scheduler (e.g. tcp://host:8786) instead of local processes")
+    _add_run_parameters(p)
+    p.set_defaults(run=_run_batch)
+
+
+def _run_batch(args: argparse.Namespace) -> int:
+    from scan2cage.app.batch import print_summary, run_batch
+
+    summary = run_batch(args.folder, args.output, _settings(args), jobs=args.jobs,
+                        dask_scheduler=args.dask_scheduler, progress=sys.stderr.isatty())
+    print_summary(summary)
+    return summary.exit_code
+
+
+def _add_report(sub) -> None:
+    p = sub.add_parser(
+        "report",
+        help="the dataset page OUT/index.html (+ summary.csv, summary.json) of a batch",
+        description="Rebuild the dataset report from OUT/objects/*/result.json: a sortable "
+        "table of every object, failure rows with their errors, summary plots, links to "
+        "every object page. Static files: open OUT/index.html from disk.",
+    )
+    p.add_argument("output", type=Path, metavar="OUT", help="a batch's output directory")
+    p.set_defaults(run=_run_report)
+
+
+def _run_report(args: argparse.Namespace) -> int:
+    from scan2cage.app.dataset_report import write_dataset_report
+
+    if not (args.output / "objects").is_dir():
+        raise InvalidInput(f"{args.output}: no objects/ folder; expected the output of "
+                           f"'scan2cage batch'")
+    print(f"dataset report: {write_dataset_report(args.output)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scan2cage", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -262,6 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bounds(sub)
     _add_cage(sub)
     _add_query(sub)
+    _add_run(sub)
+    _add_batch(sub)
+    _add_report(sub)
     return parser
 
 

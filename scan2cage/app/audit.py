@@ -1,0 +1,178 @@
+"""The soundness audit: every caging claim made for a family, checked against the true shape.
+
+For a synthetic log the true shape P is known, and P⁻ ⊆ P ⊆ P⁺ must hold, so
+Lemma 1 says d*_{P⁻}(x) ≤ d*_P(x) for every formation x: each formation the
+family reports as caging (each set's representative, and formations sampled
+around it that the family map places in the same set) must cage P, with a
+true maximal dispersion no smaller than the family's. A failure is a
+soundness bug. The audit also checks the bounds themselves (area of P⁻
+outside P, of P outside P⁺) and measures the *yield*: how many of P's
+caging sets hold a family caging set, and how much of their margin the
+family keeps.
+
+The true polygon is fine-grained (arcs of many short edges) and caging it
+exactly is slow, so the checks run first against T ⊆ P, the truth simplified
+*inside* by a small tolerance: d*_T ≤ d*_P (Lemma 1 again), so a claim that
+holds for T holds for P (fingers are checked against P itself). Only a claim
+that fails for T is checked again against the exact truth, and only a
+failure there counts. The yield is measured on T's caging sets.
+
+>>> import shapely
+>>> from shapely.geometry import box
+>>> from scan2cage.api import cage, family_from_polygons
+>>> truth = shapely.union_all([box(0, 0, 1, 1), box(2, 0, 3, 1), box(0.9, 0.4, 2.1, 0.6)])
+>>> solve = lambda shape: cage(family_from_polygons(shape), 2)
+>>> fam = cage(family_from_polygons(truth.buffer(-0.02, join_style="mitre"),
+...                                 truth.buffer(0.02, join_style="mitre")), 2)
+>>> a, _ = audit_planar(fam, truth, solve, samples=4)
+>>> a.passed, a.true_sets, a.true_sets_found, a.formations_checked
+(True, 1, 1, 5)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from scan2cage.app.simplify_planar import shrink
+from scan2cage.cage.cagemap import CageMap
+
+__all__ = ["AuditResult", "audit_planar", "failure_summary"]
+
+#: Relative slack on d* comparisons, on top of both maps' decision tolerances: both
+#: values are certified lower bounds from QPs stopped at a relative gap of 1e-10.
+_REL_SLACK = 1e-9
+#: Draws per wanted sample before giving up on a set (most draws land in P⁺ or leave it).
+_DRAWS_PER_SAMPLE = 25
+
+
+@dataclass(frozen=True)
+class AuditResult:
+    """Outcome of the audit; ``failures`` lists every formation that broke a claim."""
+
+    passed: bool
+    formations_checked: int
+    failures: tuple[dict[str, Any], ...]
+    true_sets: int
+    true_sets_found: int
+    margin_kept: dict[int, float]  # true set id → best family margin / true margin
+    truth_tolerance_m: float  # T = the truth simplified inside by this (0: the exact truth)
+    rechecked_exact: int  # formations that failed for T and were checked on the exact truth
+    containment: dict[str, dict[str, float]]  # per bound pair: P⁻ outside P, P outside P⁺
+    bounds_tolerance_m2: float
+    bounds_contain_truth: bool
+    true_stats: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["failures"] = list(self.failures)
+        out["margin_kept"] = {str(k): v for k, v in self.margin_kept.items()}
+        out["yield"] = (self.true_sets_found / self.true_sets) if self.true_sets else None
+        return out
+
+
+def _samples(cm: CageMap, set_id: int, rep: np.ndarray, margin: float, count: int,
+             rng: np.random.Generator) -> list[tuple[np.ndarray, float]]:
+    """Formations around ``rep`` the family map puts in set ``set_id``, with their claimed d*."""
+    out: list[tuple[np.ndarray, float]] = []
+    radius = math.sqrt(max(margin, 0.0) / cm.fingers)
+    for k in range(count * _DRAWS_PER_SAMPLE):
+        if len(out) == count or radius == 0:
+            break
+        spread = radius * (0.1, 0.3, 0.6, 1.0)[k % 4]
+        x = rep + spread * rng.standard_normal(rep.shape) / math.sqrt(rep.shape[1])
+        q = cm.query(x)
+        if q.caging and q.caging_set == set_id:
+            out.append((x, float(q.max_dispersion)))
+    return out
+
+
+def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
+                 solve: Callable[[BaseGeometry], CageMap], *,
+                 bounds: dict[str, tuple[BaseGeometry, BaseGeometry]] | None = None,
+                 surface_tolerance: float = 0.0, truth_tolerance: float = 0.0,
+                 samples: int = 6, seed: int = 0) -> tuple[AuditResult, CageMap]:
+    """Check ``family_map``'s caging claims against the true shape ``truth``.
+
+    Returns the result and the cage map of the shape checked against (T, module
+    docstring). ``solve`` cages an exact shape with the family's fingers and
+    dispersion; ``family_map`` None stands for a family without caging sets (an
+    empty P⁻). ``truth_tolerance`` is T's simplification tolerance (0: T = P).
+    ``bounds`` names (P⁻, P⁺) pairs to check contain the truth (e.g. the bounds as
+    carved and the simplified family); the truth may stick out of P⁻ or into P⁺'s
+    outside by ``surface_tolerance`` (the ground-truth polygon's distance from the
+    ideal shape the bounds assume) times its perimeter.
+    """
+    rng = np.random.default_rng(seed)
+    proxy = shrink(truth, truth_tolerance)[0] if truth_tolerance > 0 else truth
+    proxy_map = solve(proxy)
+    exact_map = proxy_map if proxy is truth else None
+    failures: list[dict[str, Any]] = []
+    checked = rechecked = 0
+    found: dict[int, float] = {}
+    true_margin = {s.id: s.margin for s in proxy_map.caging_sets}
+    for s in family_map.caging_sets if family_map is not None else ():
+        formations = [(s.representative, s.max_dispersion, "representative")]
+        formations += [(x, d, "sample") for x, d in
+                       _samples(family_map, s.id, s.representative, s.margin, samples, rng)]
+        for x, claimed, kind in formations:
+            checked += 1
+            clear = not bool(shapely.contains_xy(truth, x[:, 0], x[:, 1]).any())  # may touch
+            q = proxy_map.query(x)
+            ok = clear and _holds(q, claimed, family_map, proxy_map)
+            if ok and kind == "representative" and q.caging_set is not None:
+                t = q.caging_set
+                ratio = s.margin / true_margin[t] if true_margin[t] > 0 else math.inf
+                found[t] = max(found.get(t, 0.0), ratio)
+            if not ok and clear and exact_map is not proxy_map:
+                rechecked += 1
+                exact_map = exact_map or solve(truth)
+                q = exact_map.query(x)
+                ok = _holds(q, claimed, family_map, exact_map)
+            if not ok:
+                failures.append({"set": s.id, "kind": kind, "formation": x.tolist(),
+                                 "claimed_max_dispersion": claimed,
+                                 "true_max_dispersion": q.max_dispersion,
+                                 "true_caging": q.caging, "fingers_clear_of_truth": clear})
+    containment = {name: {"inner_outside_truth_m2": float(lo.difference(truth).area),
+                          "truth_outside_outer_m2": float(truth.difference(hi).area)}
+                   for name, (lo, hi) in (bounds or {}).items()}
+    allowed = surface_tolerance * float(truth.length) + 1e-12 * float(truth.area)
+    contained = all(v <= allowed for c in containment.values() for v in c.values())
+    result = AuditResult(
+        passed=not failures and contained, formations_checked=checked,
+        failures=tuple(failures), true_sets=len(proxy_map.caging_sets),
+        true_sets_found=len(found), margin_kept=dict(sorted(found.items())),
+        truth_tolerance_m=float(truth_tolerance) if proxy is not truth else 0.0,
+        rechecked_exact=rechecked,
+        containment=containment, bounds_tolerance_m2=allowed, bounds_contain_truth=contained,
+        true_stats={"cells": proxy_map.stats.get("cells"),
+                    "total_s": proxy_map.stats.get("total_s"),
+                    "caging_sets": [cs.to_dict() for cs in proxy_map.caging_sets],
+                    "truth_vertices": int(shapely.get_num_coordinates(truth)),
+                    "checked_shape_vertices": int(shapely.get_num_coordinates(proxy))})
+    return result, proxy_map
+
+
+def _holds(q, claimed: float, family_map: CageMap, true_map: CageMap) -> bool:
+    """The true answer ``q`` confirms a claim of a caging formation with d* = ``claimed``."""
+    slack = family_map.tolerance + true_map.tolerance + _REL_SLACK * abs(claimed)
+    return bool(q.caging and q.max_dispersion is not None
+                and q.max_dispersion >= claimed - slack)
+
+
+def failure_summary(audit: dict[str, Any]) -> str:
+    """One line on why an audit (``AuditResult.to_dict()``) failed, for tables and stderr."""
+    text = f"SOUNDNESS AUDIT FAILED: {len(audit['failures'])} broken caging claim(s)"
+    for name, c in audit["containment"].items():
+        if max(c.values()) > audit["bounds_tolerance_m2"]:
+            text += (f"; {name} bounds miss the truth: P⁻ {c['inner_outside_truth_m2']:.2g} m² "
+                     f"outside it, {c['truth_outside_outer_m2']:.2g} m² of it outside P⁺ "
+                     f"(allowed {audit['bounds_tolerance_m2']:.2g})")
+    return text

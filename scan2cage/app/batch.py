@@ -1,0 +1,270 @@
+"""Every log in a folder tree, in parallel processes or on a Dask cluster, resumably.
+
+Each object gets its own folder ``OUT/objects/<name>/``, written by
+:func:`~scan2cage.app.pipeline.run_object` into a temporary sibling and
+renamed into place, so an interrupted batch leaves finished objects intact
+and unfinished ones absent. A worker holds an exclusive lock
+(``OUT/.locks/<name>.lock``, ``flock``) while it computes an object, and
+checks again under the lock whether the result is up to date — so two
+workers, even of two batches started at once, never compute or write the
+same object. A result is up to date when its fingerprint (input bytes,
+settings, scan2cage version) matches and it did not fail. A failing log
+becomes a failure row; a worker that dies becomes one too. Local workers
+run their libraries single-threaded (parallelism is across objects); the
+longest logs (by size) go first. The dataset report is written at the end.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import multiprocessing
+import os
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from scan2cage.app.dataset_report import summary_row, write_dataset_report
+from scan2cage.app.fingerprint import fingerprint, stored_fingerprint
+from scan2cage.errors import InvalidInput
+
+__all__ = ["BatchSummary", "find_logs", "print_summary", "process_object", "run_batch"]
+
+_KEEP = ("ok", "audit_failed")  # stored statuses that count as done
+#: Thread pools of the libraries below us (numba prange, OpenMP in CoACD, BLAS): one
+#: thread each in a worker, so N workers share N cores instead of oversubscribing them.
+_THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                "MKL_NUM_THREADS")
+
+
+@dataclass(frozen=True)
+class BatchSummary:
+    """One row per log (see ``dataset_report.summary_row``) plus how each was obtained."""
+
+    rows: list[dict[str, Any]]
+    index: Path
+    wall_s: float
+    counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        """0: all ok; 1: some log failed; 3: some audit failed (a soundness bug)."""
+        if self.counts.get("audit_failed"):
+            return 3
+        return 1 if self.counts.get("failed") else 0
+
+
+def find_logs(root: str | Path) -> list[tuple[str, Path]]:
+    """(object name, path) of every ``*.mcap`` under ``root``; names are unique folder names.
+
+    >>> import tempfile
+    >>> root = Path(tempfile.mkdtemp())
+    >>> for p in ("a.mcap", "sub/a.mcap", "sub__a.mcap"):
+    ...     (root / p).parent.mkdir(exist_ok=True); _ = (root / p).write_bytes(b"")
+    >>> names = [n for n, _ in find_logs(root)]
+    >>> names[0], [n.split("-")[0] for n in names[1:]], len(set(names))
+    ('a', ['sub__a', 'sub__a'], 3)
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise InvalidInput(f"{root}: not a folder")
+    paths = sorted(p for p in root.rglob("*.mcap") if p.is_file())
+    plain = {p: "__".join(p.relative_to(root).with_suffix("").parts) for p in paths}
+    clashes = {n for n in plain.values() if list(plain.values()).count(n) > 1}
+    out = []
+    for p, n in plain.items():
+        if n in clashes:
+            n += "-" + hashlib.sha256(str(p.relative_to(root)).encode()).hexdigest()[:8]
+        out.append((n, p))
+    return out
+
+
+@contextmanager
+def _object_lock(out_root: Path, name: str) -> Iterator[None]:
+    locks = out_root / ".locks"
+    locks.mkdir(parents=True, exist_ok=True)
+    with open(locks / f"{name}.lock", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _up_to_date(result_json: Path, fp: dict[str, str]) -> bool:
+    stored = stored_fingerprint(result_json)
+    return bool(stored and stored.get("digest") == fp["digest"] and stored["status"] in _KEEP)
+
+
+def _stored_row(out_root: Path, name: str, state: str) -> dict[str, Any]:
+    doc = json.loads((out_root / "objects" / name / "result.json").read_text())
+    return {**summary_row(doc, f"objects/{name}/report.html"), "state": state}
+
+
+def _clean_leftovers(objects: Path, name: str) -> None:
+    """Temporary folders of this object left by a killed run (called under its lock)."""
+    for pattern in (f".{name}.tmp-*", f".{name}.old-*"):
+        for leftover in objects.glob(pattern):
+            shutil.rmtree(leftover, ignore_errors=True)
+
+
+def process_object(log: str, out_root: str, name: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """Compute one object unless its result is up to date (checked under its lock); its row.
+
+    The unit of work of a batch, for local processes and Dask workers alike.
+    """
+    from scan2cage.app.pipeline import run_object
+
+    root = Path(out_root)
+    objects = root / "objects"
+    with _object_lock(root, name):
+        fp = fingerprint(log, settings)
+        if _up_to_date(objects / name / "result.json", fp):
+            return _stored_row(root, name, "up to date")
+        _clean_leftovers(objects, name)
+        doc = run_object(log, objects / name, settings, name=name)
+    return {**summary_row(doc, f"objects/{name}/report.html"), "state": "computed"}
+
+
+def _crash_row(log: Path, root: Path, name: str, settings: dict[str, Any],
+               exc: BaseException) -> dict[str, Any]:
+    """A failure result for an object whose worker died (nothing of it was written)."""
+    from scan2cage.app.object_report import write_object_report
+    from scan2cage.app.pipeline import RESULT_SCHEMA, commit_dir
+
+    doc = {"schema": RESULT_SCHEMA, "object": name, "log": str(log), "status": "failed",
+           "fingerprint": fingerprint(log, settings), "settings": settings,
+           "error": {"type": type(exc).__name__, "message": f"the worker died: {exc}",
+                     "expected": False}, "warnings": [], "files": []}
+    objects = root / "objects"
+    with _object_lock(root, name):
+        objects.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{name}.tmp-", dir=objects))
+        write_object_report(tmp, doc)
+        (tmp / "result.json").write_text(json.dumps(doc, indent=1) + "\n")
+        commit_dir(tmp, objects / name)
+    return {**summary_row(doc, f"objects/{name}/report.html"), "state": "computed"}
+
+
+def _single_threaded() -> None:
+    """Worker start-up: one thread per library pool, unless the user set a number."""
+    for var in _THREAD_VARS:
+        os.environ.setdefault(var, "1")
+    import numba
+
+    numba.set_num_threads(int(os.environ["NUMBA_NUM_THREADS"]))
+
+
+def _context() -> multiprocessing.context.BaseContext:
+    """forkserver (or spawn): workers start clean, never forked from a threaded parent."""
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    return multiprocessing.get_context(method)
+
+
+def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *,
+              jobs: int = 1, dask_scheduler: str | None = None,
+              progress: bool = False) -> BatchSummary:
+    """Process every log under ``root`` into ``out_dir`` and write the dataset report.
+
+    ``jobs`` local processes (1: in this process), or the Dask cluster at
+    ``dask_scheduler`` (its workers must see the same file system).
+    """
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    if jobs < 1:
+        raise InvalidInput(f"--jobs must be at least 1, got {jobs}")
+    logs = find_logs(root)
+    if not logs:
+        raise InvalidInput(f"{root}: no *.mcap log in this folder tree")
+    out = Path(out_dir)
+    (out / "objects").mkdir(parents=True, exist_ok=True)
+    rows: dict[str, dict[str, Any]] = {}
+    todo = []
+    for name, path in logs:
+        if _up_to_date(out / "objects" / name / "result.json", fingerprint(path, settings)):
+            rows[name] = _stored_row(out, name, "up to date")
+        else:
+            todo.append((name, path))
+    todo.sort(key=lambda item: -item[1].stat().st_size)  # longest first: better balance
+    bar = tqdm(total=len(todo), disable=not progress, unit="log", desc="batch")
+    args = {name: (str(path), str(out), name, settings) for name, path in todo}
+    try:
+        if dask_scheduler:
+            _dask(args, dask_scheduler, rows, bar, out)
+        elif jobs == 1 or len(todo) <= 1:
+            for name in args:
+                rows[name] = process_object(*args[name])
+                bar.update(1)
+        else:
+            pool = ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=_context(),
+                                       initializer=_single_threaded)
+            try:
+                futures = {pool.submit(process_object, *a): name for name, a in args.items()}
+                _collect(futures, rows, bar, out, args)
+            except BaseException:  # Ctrl-C: drop what has not started, then stop
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            finally:
+                pool.shutdown(wait=True)
+    finally:
+        bar.close()
+    ordered = [rows[name] for name, _ in logs]
+    counts = {"objects": len(ordered),
+              "computed": sum(r["state"] == "computed" for r in ordered),
+              "up_to_date": sum(r["state"] == "up to date" for r in ordered),
+              "ok": sum(r["status"] == "ok" for r in ordered),
+              "failed": sum(r["status"] == "failed" for r in ordered),
+              "audit_failed": sum(r["status"] == "audit_failed" for r in ordered)}
+    index = write_dataset_report(out)
+    return BatchSummary(ordered, index, time.perf_counter() - t0, counts)
+
+
+def _collect(futures: dict[Future, str], rows: dict[str, dict[str, Any]], bar, out: Path,
+             args: dict[str, tuple]) -> None:
+    for future in as_completed(futures):
+        name = futures[future]
+        exc = future.exception()
+        if isinstance(exc, KeyboardInterrupt):  # the worker was interrupted, not broken
+            raise KeyboardInterrupt
+        rows[name] = future.result() if exc is None else _crash_row(
+            Path(args[name][0]), out, name, args[name][3], exc)
+        bar.update(1)
+
+
+def _dask(args: dict[str, tuple], address: str, rows: dict[str, dict[str, Any]], bar,
+          out: Path) -> None:
+    from distributed import Client
+    from distributed import as_completed as dask_completed
+
+    with Client(address) as client:
+        futures = {client.submit(process_object, *a, key=f"scan2cage-{name}-{time.time_ns()}",
+                                 pure=False): name for name, a in args.items()}
+        for future in dask_completed(list(futures)):
+            name = futures[future]
+            if future.status == "finished":
+                rows[name] = future.result()
+            else:
+                rows[name] = _crash_row(Path(args[name][0]), out, name, args[name][3],
+                                        future.exception())
+            bar.update(1)
+
+
+def print_summary(summary: BatchSummary, stream=sys.stdout) -> None:
+    """The batch's outcome in a few lines: counts, failures with their errors, the report."""
+    c = summary.counts
+    print(f"{c['objects']} logs: {c['computed']} computed, {c['up_to_date']} up to date; "
+          f"{c['ok']} ok, {c['failed']} failed, {c['audit_failed']} failed the soundness audit "
+          f"({summary.wall_s:.1f} s)", file=stream)
+    for r in summary.rows:
+        if r["status"] != "ok":
+            print(f"  {r['status']}: {r['object']}: {r['note']}", file=stream)
+    print(f"dataset report: {summary.index}", file=stream)

@@ -1,0 +1,243 @@
+"""Run parameters: from flags, a TOML file, the log's metadata or defaults — each with its source.
+
+A *setting* is what the user chose (a flag beats the config file); the
+*resolved* parameters add what the log declares (a synthetic log's
+``generation.json`` states the sensor's and object's assumptions: its spec)
+and derived or default values. Every resolved value is written with where it
+came from: ``flag``, ``config``, ``log``, ``derived`` or ``default``.
+
+The TOML file holds run parameters at the top level and the bounds'
+assumptions in an ``[assumptions]`` table::
+
+    fingers = 3
+    ceiling = 0.01
+    [assumptions]
+    range_noise = 0.003
+
+>>> s = settings_from({"fingers": 3}, {"fingers": 4, "assumptions": {"range_noise": 0.002}})
+>>> s["fingers"], s["assumptions"]["range_noise"]
+({'value': 3, 'source': 'flag'}, {'value': 0.002, 'source': 'config'})
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from scan2cage.errors import InvalidInput
+from scan2cage.perception.assumptions import SensorAssumptions
+
+__all__ = [
+    "ASSUMPTION_NAMES",
+    "RUN_DEFAULTS",
+    "LogFacts",
+    "RunConfig",
+    "load_config_file",
+    "resolve_config",
+    "settings_from",
+]
+
+#: Run parameters and their defaults (None: taken from the log or derived, see resolve_config).
+RUN_DEFAULTS: dict[str, Any] = {
+    "fingers": 2,
+    "dispersion": "pairwise",
+    "ceiling": None,
+    "margin": 0.15,
+    "rel_tol": 1e-9,
+    "space": "auto",  # 3D logs: "auto" (3D, else the planar slice), "3d", "plane"
+    "slice_height": None,  # metres; None: middle of the object's height range
+    "slice_thickness": 0.0,  # metres; fingers move in the slab of this thickness
+    "simplify_tolerance": None,  # metres; None: one grid cell (the voxel size)
+    "roi": None,
+    "fixed_frame": None,
+    "topics": None,
+    "z_cut": None,
+    "max_range": math.inf,
+    "audit": True,
+    "audit_samples": 6,  # sampled formations per caging set, besides the representative
+}
+ASSUMPTION_NAMES = tuple(f.name for f in dataclasses.fields(SensorAssumptions))
+_CHOICES = {"dispersion": ("pairwise", "ring"), "space": ("auto", "3d", "plane")}
+#: generation.json "assumptions" keys → SensorAssumptions fields (range noise separately).
+_FROM_GENERATION = {
+    "min_wall_thickness_m": "min_thickness",
+    "min_feature_radius_m": "min_feature_radius",
+    "pose_error_translation_m": "pose_error_translation",
+    "pose_error_rotation_rad": "pose_error_rotation",
+}
+#: Planar grid cell as a fraction of ρ when not chosen: 2D carving is cheap and a cell
+#: much smaller than ρ keeps P⁻'s thin certain bands (voxel size is a resolution, any
+#: value is sound).
+_PLANAR_CELL_PER_RHO = 0.2
+
+
+def load_config_file(path: str | Path) -> dict[str, Any]:
+    """The TOML config's contents, checked for unknown keys (InvalidInput names them)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise InvalidInput(f"{path}: cannot read the config ({exc.strerror})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise InvalidInput(f"{path}: not valid TOML ({exc})") from exc
+    unknown = sorted(set(data) - set(RUN_DEFAULTS) - {"assumptions"})
+    if unknown:
+        raise InvalidInput(f"{path}: unknown keys {unknown}; known: "
+                           f"{sorted(RUN_DEFAULTS)} and an [assumptions] table")
+    table = data.get("assumptions", {})
+    if not isinstance(table, dict):
+        raise InvalidInput(f"{path}: 'assumptions' must be a table, found {table!r}")
+    bad = sorted(set(table) - set(ASSUMPTION_NAMES))
+    if bad:
+        raise InvalidInput(f"{path}: unknown assumptions {bad}; known: {list(ASSUMPTION_NAMES)}")
+    return data
+
+
+def settings_from(flags: dict[str, Any], file: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The user's choices: {name: {"value", "source"}}, flags over the config file.
+
+    ``flags`` maps run parameter and assumption names to values, None where not given.
+    Assumptions are nested under ``"assumptions"``.
+    """
+    file = file or {}
+    out: dict[str, Any] = {}
+    for name in RUN_DEFAULTS:
+        if flags.get(name) is not None:
+            out[name] = {"value": flags[name], "source": "flag"}
+        elif file.get(name) is not None:
+            out[name] = {"value": file[name], "source": "config"}
+    table = file.get("assumptions", {})
+    chosen = {}
+    for name in ASSUMPTION_NAMES:
+        if flags.get(name) is not None:
+            chosen[name] = {"value": flags[name], "source": "flag"}
+        elif table.get(name) is not None:
+            chosen[name] = {"value": table[name], "source": "config"}
+    out["assumptions"] = chosen
+    return out
+
+
+@dataclass(frozen=True)
+class LogFacts:
+    """What a log declares about itself: dimension, kind of data, a synthetic log's generation."""
+
+    dimension: int
+    kind: str  # "range" or "colour"
+    generation: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every resolved parameter of one run, and where each came from."""
+
+    fingers: int
+    dispersion: str
+    ceiling: float | None
+    margin: float
+    rel_tol: float
+    space: str
+    slice_height: float | None
+    slice_thickness: float
+    simplify_tolerance: float
+    roi: tuple[float, ...] | None
+    fixed_frame: str | None
+    topics: tuple[str, ...] | None
+    z_cut: float | None
+    max_range: float
+    audit: bool
+    audit_samples: int
+    assumptions: SensorAssumptions
+    sources: dict[str, str] = field(default_factory=dict)
+
+    def parameters(self) -> dict[str, Any]:
+        """{name: {"value", "source"}} for every run parameter (JSON-ready)."""
+        out = {}
+        for name in RUN_DEFAULTS:
+            value = getattr(self, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                value = None
+            out[name] = {"value": list(value) if isinstance(value, tuple) else value,
+                         "source": self.sources[name]}
+        return out
+
+    def assumption_records(self) -> dict[str, Any]:
+        """{name: {"value", "source"}} for every assumption the bounds rest on."""
+        values = dataclasses.asdict(self.assumptions)
+        return {k: {"value": values[k], "source": self.sources[f"assumptions.{k}"]}
+                for k in ASSUMPTION_NAMES}
+
+
+def _generation_assumptions(gen: dict[str, Any]) -> dict[str, tuple[Any, str]]:
+    """Assumption values a synthetic log declares, with how each was read."""
+    declared = gen.get("assumptions") or {}
+    out: dict[str, tuple[Any, str]] = {}
+    for key, name in _FROM_GENERATION.items():
+        if key in declared:
+            out[name] = (float(declared[key]), f"log (generation.json {key})")
+    if "range_noise_bound_m" in declared:
+        tol = float(declared.get("surface_tolerance_m", 0.0))
+        out["range_noise"] = (float(declared["range_noise_bound_m"]) + tol,
+                              "log (generation.json range_noise_bound_m + surface_tolerance_m)")
+    return out
+
+
+def _check(name: str, value: Any) -> Any:
+    if name in _CHOICES and value not in _CHOICES[name]:
+        raise InvalidInput(f"{name} must be one of {_CHOICES[name]}, got {value!r}")
+    if name == "fingers" and (not isinstance(value, int) or isinstance(value, bool)
+                              or value < 2):
+        raise InvalidInput(f"fingers must be an integer >= 2, got {value!r}")
+    if name in ("ceiling", "margin", "rel_tol") and value is not None and not (
+            isinstance(value, int | float) and value > 0 and math.isfinite(value)):
+        raise InvalidInput(f"{name} must be a positive number, got {value!r}")
+    if name in ("slice_thickness", "simplify_tolerance") and value is not None and not (
+            isinstance(value, int | float) and value >= 0 and math.isfinite(value)):
+        raise InvalidInput(f"{name} must be a number >= 0, got {value!r}")
+    if name == "audit_samples" and (not isinstance(value, int) or value < 0):
+        raise InvalidInput(f"audit_samples must be an integer >= 0, got {value!r}")
+    if name in ("roi", "topics") and value is not None:
+        return tuple(value)
+    return value
+
+
+def resolve_config(settings: dict[str, Any], facts: LogFacts) -> RunConfig:
+    """All parameters of a run on one log: the user's settings, then the log's, then defaults."""
+    values: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    gen = facts.generation or {}
+    for name, default in RUN_DEFAULTS.items():
+        if name in settings:
+            values[name], sources[name] = _check(name, settings[name]["value"]), \
+                settings[name]["source"]
+        elif name == "z_cut" and facts.dimension == 3 and gen.get("support_plane_z_m") is not None:
+            values[name] = float(gen["support_plane_z_m"])
+            sources[name] = "log (generation.json support_plane_z_m)"
+        else:
+            values[name], sources[name] = default, "default"
+    chosen = settings.get("assumptions", {})
+    declared = _generation_assumptions(gen)
+    defaults = SensorAssumptions()
+    kwargs: dict[str, Any] = {}
+    for name in ASSUMPTION_NAMES:
+        key = f"assumptions.{name}"
+        if name in chosen:
+            kwargs[name], sources[key] = chosen[name]["value"], chosen[name]["source"]
+        elif name in declared:
+            kwargs[name], sources[key] = declared[name]
+        else:
+            kwargs[name], sources[key] = getattr(defaults, name), "default"
+    if facts.dimension == 2 and "voxel_size" not in chosen:
+        cell = min(defaults.voxel_size, _PLANAR_CELL_PER_RHO * kwargs["min_feature_radius"])
+        if cell != kwargs["voxel_size"]:
+            kwargs["voxel_size"] = cell
+            sources["assumptions.voxel_size"] = (f"derived ({_PLANAR_CELL_PER_RHO:g} × "
+                                                 "min_feature_radius in 2D)")
+    assumptions = SensorAssumptions(**kwargs)
+    if values["simplify_tolerance"] is None:
+        values["simplify_tolerance"] = assumptions.voxel_size
+        sources["simplify_tolerance"] = "derived (1 × voxel_size)"
+    return RunConfig(**values, assumptions=assumptions, sources=sources)

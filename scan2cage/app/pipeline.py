@@ -1,0 +1,501 @@
+"""One log → one result folder: ingest → bounds → (slice) → simplify → cage → audit → report.
+
+``run_object`` runs every stage in one process, shows one progress bar across
+them, and writes the whole folder into a temporary sibling that is renamed
+into place at the end, so an interrupted run never leaves a half-written
+result. A log that cannot be processed gives a *failure result* (status
+``failed``, the error, a report page) rather than an exception, so a batch
+can go on. Everything the result rests on is in ``result.json``: each
+parameter and assumption with its source, the fingerprint (input bytes,
+settings, version), timings per stage and the warnings.
+
+The family is caged beside P⁻ alone (the answer if P⁻ were the exact shape),
+which shows what the uncertainty costs. Synthetic logs carry their true
+shape, and the audit (:mod:`scan2cage.app.audit`) checks every claim
+against it; 3D logs are caged in the plane at a height (``slice``) unless
+the 3D path (CoACD pieces, 3D cells) runs.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import tempfile
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry.base import BaseGeometry
+
+from scan2cage.api import cage, family_from_polygons, load_family
+from scan2cage.app.audit import audit_planar, failure_summary
+from scan2cage.app.config import LogFacts, RunConfig, resolve_config
+from scan2cage.app.fingerprint import fingerprint, scan2cage_version
+from scan2cage.app.simplify_planar import grid_polygons, simplify_bounds
+from scan2cage.cage.cagemap import CageMap
+from scan2cage.cage.solver import SolverOptions
+from scan2cage.errors import InvalidInput, Scan2CageError
+from scan2cage.geometry.family import ShapeFamily
+from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
+from scan2cage.ingest.loader import open_range_log, open_view_log
+from scan2cage.output import cage_json, save_cagemap
+from scan2cage.perception.bounds import Bounds
+
+__all__ = ["RESULT_SCHEMA", "STAGES", "commit_dir", "run_object"]
+
+RESULT_SCHEMA = "scan2cage.result/1"
+_PANELS = 10
+#: The audit checks claims against the truth simplified inside by this fraction of its
+#: size first (sound: see scan2cage.app.audit); the exact truth only for claims failing there.
+_AUDIT_TRUTH_TOLERANCE = 5e-4
+STAGES = ("ingest", "bounds", "slice", "simplify", "cage", "cage_inner", "audit", "figures",
+          "report")
+
+
+@dataclass
+class _Run:
+    """What one run collects on its way: timings, warnings, files, the result document."""
+
+    tmp: Path
+    progress: Any
+    timings: dict[str, float] = field(default_factory=dict)
+    warnings: list[dict[str, str]] = field(default_factory=list)
+    doc: dict[str, Any] = field(default_factory=dict)
+
+    def stage(self, name: str, work: Callable[[], Any]) -> Any:
+        self.progress.set_description(name)
+        t0 = time.perf_counter()
+        try:
+            return work()
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+            self.progress.update(1)
+
+    def warn(self, stage: str, message: str) -> None:
+        self.warnings.append({"stage": stage, "message": message})
+
+
+def commit_dir(tmp: Path, out: Path) -> None:
+    """Move the finished folder ``tmp`` to ``out``, replacing an older one only at the end."""
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / out.name)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def _probe(log_path: Path, settings: dict[str, Any]) -> tuple[LogFacts, dict[str, bytes]]:
+    """The log's dimension, kind, generation record and ground-truth attachments."""
+    topics = settings.get("topics", {}).get("value")
+    frame = settings.get("fixed_frame", {}).get("value")
+    try:
+        src = open_range_log(log_path, frame, topics)
+        kind = "range"
+    except InvalidInput as range_error:
+        try:
+            src = open_view_log(log_path, frame, topics)
+            kind = "colour"
+        except InvalidInput:
+            raise range_error from None
+    with src:
+        report = src.report
+        attachments = dict(report.ground_truth)
+    generation = None
+    if "generation.json" in attachments:
+        try:
+            generation = json.loads(attachments["generation.json"])
+        except ValueError as exc:
+            raise InvalidInput(f"{log_path}: attachment generation.json is not JSON ({exc})") \
+                from exc
+    return LogFacts(report.dimension or 3, kind, generation), attachments
+
+
+def _bounds(log_path: Path, cfg: RunConfig, facts: LogFacts) -> Bounds:
+    if facts.kind == "colour":
+        try:
+            from scan2cage.multiview.pipeline import multiview_bounds
+        except ImportError as exc:
+            raise InvalidInput(f"{log_path}: colour-only log; multi-view bounds are unsupported "
+                               f"until scan2cage.multiview lands ({exc})") from exc
+        return multiview_bounds(log_path, fixed_frame=cfg.fixed_frame, roi=cfg.roi,
+                                assumptions=cfg.assumptions, z_cut=cfg.z_cut)
+    from scan2cage.perception.pipeline import compute_bounds
+
+    return compute_bounds(log_path, roi=cfg.roi, fixed_frame=cfg.fixed_frame,
+                          assumptions=cfg.assumptions, topics=cfg.topics,
+                          z_cut=cfg.z_cut if facts.dimension == 3 else None,
+                          max_range=cfg.max_range)
+
+
+def _slice_height(bounds: Bounds, cfg: RunConfig) -> tuple[float, str]:
+    if cfg.slice_height is not None:
+        return float(cfg.slice_height), cfg.sources["slice_height"]
+    zmin, zmax = bounds.roi[2], bounds.roi[5]
+    if cfg.z_cut is not None and zmin < cfg.z_cut < zmax:
+        return (cfg.z_cut + zmax) / 2, "derived (halfway between the z-cut and the ROI top)"
+    return (zmin + zmax) / 2, "derived (middle of the ROI's height)"
+
+
+def _geojson_writer(geom: BaseGeometry, name: str) -> dict[str, Any]:
+    polys = [p for p in shapely.get_parts(geom) if isinstance(p, Polygon) and not p.is_empty]
+    doc = polygon_to_geojson(MultiPolygon(polys))
+    doc["features"][0]["properties"] = {"bound": name, "units": "m"}
+    return doc
+
+
+def _truth_polygon(attachments: dict[str, bytes], z: float | None) -> BaseGeometry | None:
+    """The true shape in the plane: the 2D ground truth, or the 3D one's section at z."""
+    if z is None and "ground_truth.geojson" in attachments:
+        obj = json.loads(attachments["ground_truth.geojson"])
+        geom = obj.get("geometry", obj) if obj.get("type") == "Feature" else obj
+        return check_polygonal([shapely.geometry.shape(geom)], "ground_truth.geojson")
+    if z is not None and "ground_truth.ply" in attachments:
+        import trimesh
+
+        mesh = trimesh.load(io.BytesIO(attachments["ground_truth.ply"]), file_type="ply")
+        section = mesh.section(plane_origin=[0.0, 0.0, z], plane_normal=[0.0, 0.0, 1.0])
+        if section is None:
+            return None
+        to_plane = np.eye(4)
+        to_plane[2, 3] = -z
+        planar, _ = section.to_2D(to_2D=to_plane)
+        parts = [p for p in planar.polygons_full if p.area > 0]
+        return check_polygonal(parts, f"ground_truth.ply section at z = {z:.4g} m") \
+            if parts else None
+    return None
+
+
+def _sets_summary(cm: CageMap | None) -> dict[str, Any]:
+    if cm is None:
+        return {"caging_sets": [], "count": 0, "best_margin": None, "stats": {}}
+    sets = [s.to_dict() for s in cm.caging_sets]
+    return {"caging_sets": sets, "count": len(sets),
+            "best_margin": max((s.margin for s in cm.caging_sets), default=None),
+            "counted": "up to relabelling the fingers" if cm.symmetric else "per labelling",
+            "stats": cm.stats, "tolerance": cm.tolerance}
+
+
+def _plot_sets(path: Path, inner, outer, cm: CageMap | None, title: str, box) -> None:
+    """The caging sets with the widest margins (at most _PANELS: plotting is slow)."""
+    from scan2cage.report.plot_planar import plot_caging_sets
+
+    sets = cm.caging_sets if cm else ()
+    if len(sets) > _PANELS:
+        title += f"; the {_PANELS} widest margins shown"
+    plot_caging_sets(path, inner, outer, sets[:_PANELS], title=title, bounds=box)
+
+
+@dataclass(frozen=True)
+class _PlanarFamily:
+    """The planar bounds as carved and as simplified for the solver, with the plot frame."""
+
+    raw_inner: BaseGeometry
+    raw_outer: BaseGeometry
+    inner: BaseGeometry
+    outer: BaseGeometry
+    box: np.ndarray  # (2, 2) plot extent: the simplified P⁺'s bounding box
+    points: np.ndarray
+
+
+def _bounds_stage(log_path: Path, cfg: RunConfig, facts: LogFacts, run: _Run) -> Bounds:
+    """Carve the bounds, write them (bounds/), and turn what ingest skipped into warnings."""
+    from scan2cage.perception.pipeline import write_bounds
+
+    def work() -> Bounds:
+        b = _bounds(log_path, cfg, facts)
+        write_bounds(b, run.tmp / "bounds")
+        return b
+
+    bounds = run.stage("bounds", work)
+    ingest = bounds.stats.get("ingest", {})
+    run.doc.update({"ingest": ingest, "fixed_frame": bounds.stats.get("fixed_frame"),
+                    "bounds": {k: v for k, v in bounds.stats.items() if k != "ingest"}})
+    for reason, count in sorted(ingest.get("messages_skipped", {}).items()):
+        run.warn("ingest", f"skipped {count} message(s): {reason}")
+    for topic, why in sorted(ingest.get("ignored_topics", {}).items()):
+        run.warn("ingest", f"topic {topic} not read: {why}")
+    if ingest.get("damage"):
+        run.warn("ingest", f"the log is damaged: {ingest['damage']}")
+    return bounds
+
+
+def _slice_stage(bounds: Bounds, cfg: RunConfig, run: _Run) -> tuple[Bounds, float]:
+    """The 2D bounds of the slab the fingers move in (written to slice/), and its height."""
+    from scan2cage.perception.pipeline import write_bounds
+    from scan2cage.perception.slicing import slice_bounds
+
+    z, z_source = _slice_height(bounds, cfg)
+
+    def work() -> Bounds:
+        s = slice_bounds(bounds, z, cfg.slice_thickness)
+        write_bounds(s, run.tmp / "slice")
+        return s
+
+    planar = run.stage("slice", work)
+    run.doc["caging_space"] = {"path": "slice", "dimension": 2, "z_m": z, "z_source": z_source,
+                               "thickness_m": cfg.slice_thickness}
+    return planar, z
+
+
+def _simplify_stage(planar: Bounds, cfg: RunConfig, run: _Run) -> _PlanarFamily:
+    """Exact grid polygons, simplified soundly; writes family_inner/outer.geojson."""
+    raw_inner = grid_polygons(planar.inner, planar.roi)
+    raw_outer = grid_polygons(planar.outer, planar.roi)
+    simple = run.stage("simplify", lambda: simplify_bounds(raw_inner, raw_outer,
+                                                           cfg.simplify_tolerance))
+    run.doc["simplify"] = simple.to_dict()
+    for note in simple.notes:
+        run.warn("simplify", note)
+    inner, outer = simple.inner, simple.outer
+    for name, geom in (("inner", inner), ("outer", outer)):
+        (run.tmp / f"family_{name}.geojson").write_text(json.dumps(_geojson_writer(geom, name)))
+    run.doc["family"] = {"inner_area_m2": inner.area, "outer_area_m2": outer.area,
+                         "bound_gap": (1 - inner.area / outer.area) if outer.area > 0 else None}
+    box = np.asarray(shapely.bounds(outer if not outer.is_empty else raw_outer)).reshape(2, 2)
+    return _PlanarFamily(raw_inner, raw_outer, inner, outer, box, planar.points)
+
+
+def _audit_stage(pf: _PlanarFamily, truth: BaseGeometry, family_map: CageMap | None,
+                 solve: Callable[[BaseGeometry], CageMap], facts: LogFacts, cfg: RunConfig,
+                 run: _Run) -> None:
+    """Audit the claims and both bound pairs against the truth; truth picture; loud warning."""
+    declared = (facts.generation or {}).get("assumptions") or {}
+    lo_x, lo_y, hi_x, hi_y = truth.bounds
+    audit, true_map = run.stage("audit", lambda: audit_planar(
+        family_map, truth, solve,
+        bounds={"carved": (pf.raw_inner, pf.raw_outer), "simplified": (pf.inner, pf.outer)},
+        surface_tolerance=float(declared.get("surface_tolerance_m", 0.0)),
+        truth_tolerance=_AUDIT_TRUTH_TOLERANCE * max(hi_x - lo_x, hi_y - lo_y),
+        samples=cfg.audit_samples))
+    run.doc["audit"] = audit.to_dict()
+    (run.tmp / "truth.geojson").write_text(json.dumps(_geojson_writer(truth, "truth")))
+    _plot_sets(run.tmp / "truth_caging_sets.png", truth, None, true_map,
+               f"true shape (simplified inside by {audit.truth_tolerance_m:.2g} m): "
+               f"{len(true_map.caging_sets)} caging sets", pf.box)
+    if not audit.passed:
+        run.warn("audit", failure_summary(run.doc["audit"]))
+
+
+def _usable_truth(attachments: dict[str, bytes], z: float | None, facts: LogFacts,
+                  cfg: RunConfig, run: _Run) -> BaseGeometry | None:
+    """The true planar shape to audit against, or None (with a warning when one was due)."""
+    if not cfg.audit:
+        return None
+    truth = _truth_polygon(attachments, z)
+    if truth is None:
+        if facts.generation is not None:
+            run.warn("audit", "no usable ground truth attached: no soundness audit")
+        return None
+    truth_frame = (facts.generation or {}).get("ground_truth", {}).get("frame")
+    if truth_frame is not None and truth_frame != run.doc["fixed_frame"]:
+        run.warn("audit", f"bounds are in frame {run.doc['fixed_frame']!r}, the ground truth "
+                          f"in {truth_frame!r}: no soundness audit")
+        return None
+    return truth
+
+
+def _pipeline(log_path: Path, run: _Run, settings: dict[str, Any]) -> None:
+    doc = run.doc
+    facts, attachments = run.stage("ingest", lambda: _probe(log_path, settings))
+    cfg = resolve_config(settings, facts)
+    doc.update({"dimension": facts.dimension, "source_kind": facts.kind,
+                "synthetic": facts.generation is not None,
+                "parameters": cfg.parameters(), "assumptions": cfg.assumption_records()})
+    if facts.dimension == 2 and cfg.z_cut is not None:
+        run.warn("bounds", f"z_cut = {cfg.z_cut} ignored: the log is 2D")
+    bounds = _bounds_stage(log_path, cfg, facts, run)
+    planar, z = bounds, None
+    if bounds.dimension == 3:
+        if cfg.space != "plane" and _try_spatial(bounds, cfg, run):
+            return
+        planar, z = _slice_stage(bounds, cfg, run)
+    else:
+        run.stage("slice", lambda: None)
+        doc["caging_space"] = {"path": "plane", "dimension": 2}
+    pf = _simplify_stage(planar, cfg, run)
+
+    options = SolverOptions(rel_tol=cfg.rel_tol)
+    solve = lambda shape, outer=None: cage(  # noqa: E731
+        family_from_polygons(shape, outer), cfg.fingers, cfg.dispersion, cfg.ceiling, options,
+        margin=cfg.margin)
+    family_map = inner_map = None
+    if pf.inner.is_empty:
+        run.warn("cage", "P⁻ is empty: nothing is certainly object, so no formation cages "
+                         "every shape of the family (0 caging sets)")
+        run.stage("cage", lambda: None)
+        run.stage("cage_inner", lambda: None)
+    else:
+        family_map = run.stage("cage", lambda: solve(pf.inner, pf.outer))
+        inner_map = run.stage("cage_inner", lambda: solve(pf.inner))
+        save_cagemap(family_map, run.tmp / "cagemap.npz")
+        (run.tmp / "cage.json").write_text(json.dumps(
+            cage_json(family_map, {"inner": "family_inner.geojson",
+                                   "outer": "family_outer.geojson"}), indent=1))
+    doc["cage"] = _sets_summary(family_map)
+    doc["cage_inner"] = _sets_summary(inner_map)
+    doc["cells"] = family_map.stats["cells"] if family_map else 0
+
+    truth = _usable_truth(attachments, z, facts, cfg, run)
+    doc["audit"] = None
+    if truth is not None:
+        _audit_stage(pf, truth, family_map, solve, facts, cfg, run)
+    else:
+        run.stage("audit", lambda: None)
+
+    def figures() -> None:
+        from scan2cage.app.figures import plot_family
+
+        plot_family(run.tmp / "family.png", pf.points, pf.raw_inner, pf.raw_outer, pf.inner,
+                    pf.outer, truth)
+        title = f"{cfg.fingers} fingers"
+        _plot_sets(run.tmp / "caging_sets.png", pf.inner, pf.outer, family_map,
+                   f"family P⁻ ⊆ P ⊆ P⁺, {title}: {doc['cage']['count']} caging sets", pf.box)
+        _plot_sets(run.tmp / "inner_caging_sets.png", pf.inner, None, inner_map,
+                   f"P⁻ alone (exact shape), {title}: {doc['cage_inner']['count']} caging sets",
+                   pf.box)
+
+    run.stage("figures", figures)
+
+
+def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run) -> bool:
+    """Cage a 3D family of CoACD pieces; False (with a warning) when that path fails.
+
+    P⁻ alone is the family's own inner pieces taken as an exact shape.
+    """
+    folder = run.tmp / "bounds"
+    solve = lambda fam: cage(fam, cfg.fingers, cfg.dispersion, cfg.ceiling,  # noqa: E731
+                             SolverOptions(rel_tol=cfg.rel_tol), margin=cfg.margin)
+
+    def simplify() -> ShapeFamily:
+        if not bounds.inner.mask.any():
+            raise InvalidInput("P⁻ is empty in 3D")
+        return load_family(folder / "inner.ply", folder / "outer.ply")
+
+    try:
+        family = run.stage("simplify", simplify)
+        family_map = run.stage("cage", lambda: solve(family))
+    except (Scan2CageError, ImportError, AttributeError, ValueError) as exc:
+        if cfg.space == "3d":
+            raise
+        run.warn("cage", f"3D caging did not run ({type(exc).__name__}: {exc}); caged in the "
+                         f"plane at a height instead")
+        for stage in ("simplify", "cage"):
+            if stage in run.timings:
+                run.timings[f"{stage}_3d_attempt"] = run.timings.pop(stage)
+        return False
+    inner_only = ShapeFamily(3, family.inner, family.inner, family.inner_shape,
+                             family.inner_shape)
+    inner_map = run.stage("cage_inner", lambda: solve(inner_only))
+    save_cagemap(family_map, run.tmp / "cagemap.npz")
+    doc = run.doc
+    doc["caging_space"] = {"path": "3d", "dimension": 3}
+    doc["simplify"] = None
+    doc["family"] = {"inner_pieces": len(family.inner), "outer_pieces": len(family.outer),
+                     "inner_volume_m3": bounds.inner.measure,
+                     "outer_volume_m3": bounds.outer.measure,
+                     "bound_gap": (1 - bounds.inner.measure / bounds.outer.measure)
+                     if bounds.outer.measure > 0 else None, "notes": family.notes}
+    doc["cage"] = _sets_summary(family_map)
+    doc["cage_inner"] = _sets_summary(inner_map)
+    doc["cells"] = family_map.stats["cells"]
+    doc["audit"] = None
+    run.stage("audit", lambda: run.warn(
+        "audit", "the soundness audit covers planar caging only; none for 3D caging"))
+
+    def figures() -> None:
+        from scan2cage.report.plot_spatial import plot_caging_sets_3d
+
+        title = f"{cfg.fingers} fingers"
+        plot_caging_sets_3d(run.tmp / "caging_sets.png", family, family_map.caging_sets,
+                            title=f"family P⁻ ⊆ P ⊆ P⁺, {title}: {doc['cage']['count']} "
+                                  "caging sets")
+        plot_caging_sets_3d(run.tmp / "inner_caging_sets.png", inner_only,
+                            inner_map.caging_sets,
+                            title=f"P⁻ alone, {title}: {doc['cage_inner']['count']} caging sets")
+
+    run.stage("figures", figures)
+    return True
+
+
+def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+               settings: dict[str, Any], *, name: str | None = None,
+               progress: bool = False) -> dict[str, Any]:
+    """Run the pipeline on one log and write ``out_dir`` (replaced atomically); the result doc.
+
+    Errors become a failure result (``status`` = ``failed``) with the error's type and
+    message; KeyboardInterrupt leaves the previous ``out_dir`` untouched.
+    """
+    from tqdm import tqdm
+
+    from scan2cage.app.object_report import write_object_report
+
+    log_path, out = Path(log_path), Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(STAGES), disable=not progress, unit="stage", leave=False,
+               desc=log_path.name)
+    run = _Run(tmp, bar)
+    doc = run.doc
+    doc.update({"schema": RESULT_SCHEMA, "scan2cage_version": scan2cage_version(),
+                "object": name or log_path.stem, "log": str(log_path),
+                "fingerprint": fingerprint(log_path, settings), "settings": settings})
+    try:
+        try:
+            _pipeline(log_path, run, settings)
+            audit = doc.get("audit")
+            doc["status"] = "audit_failed" if audit and not audit["passed"] else "ok"
+        except Exception as exc:  # a failure row, whatever broke; KeyboardInterrupt passes
+            doc["status"] = "failed"
+            doc["error"] = {"type": type(exc).__name__, "message": str(exc),
+                            "expected": isinstance(exc, Scan2CageError),
+                            "traceback": traceback.format_exc()}
+        doc["warnings"] = run.warnings
+        doc["files"] = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
+        doc["timings_s"] = run.timings
+        doc["run_time_s"] = time.perf_counter() - t0
+        run.stage("report", lambda: write_object_report(tmp, doc))
+        (tmp / "result.json").write_text(json.dumps(_finite(doc), indent=1,
+                                                    default=_json_default) + "\n")
+        commit_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        bar.close()
+    return doc
+
+
+def _finite(obj: Any) -> Any:
+    """``obj`` with every non-finite float replaced by None (JSON has no inf or NaN)."""
+    if isinstance(obj, dict):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float | np.floating) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, bytes):
+        return f"<{len(obj)} bytes>"
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")

@@ -1,0 +1,186 @@
+"""``scan2cage batch``: bad logs become failure rows, results resume, kills leave nothing
+half-written, two batches never compute one object twice, Dask gives the local summary."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from app_helpers import (
+    FAST,
+    SAMPLE,
+    write_dumbbell_log,
+    write_tf_only_log,
+    write_truncated_log,
+)
+
+from scan2cage.app.batch import run_batch
+from scan2cage.app.config import settings_from
+from scan2cage.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+COMPARED = ("object", "dimension", "caged", "views", "caging_sets", "inner_caging_sets",
+            "best_margin", "bound_gap", "cells", "audit", "status", "note")
+
+
+def _stamps(out: Path) -> dict[str, tuple[int, int]]:
+    """(inode, mtime) of every finished result.json: changes if it was written again."""
+    return {p.parent.name: (p.stat().st_ino, p.stat().st_mtime_ns)
+            for p in (out / "objects").glob("*/result.json")}
+
+
+def _leftovers(out: Path) -> list[Path]:
+    return [p for p in (out / "objects").iterdir() if p.name.startswith(".")]
+
+
+@pytest.fixture(scope="module")
+def good_logs(tmp_path_factory) -> list[Path]:
+    folder = tmp_path_factory.mktemp("good")
+    return [write_dumbbell_log(folder / f"dumbbell_{seed}.mcap", views=6 + seed, seed=seed)
+            for seed in range(5)]
+
+
+@pytest.fixture(scope="module")
+def mixed(tmp_path_factory, good_logs):
+    """Two good logs (one twice, in a subfolder), a sample log, and three unusable ones."""
+    folder = tmp_path_factory.mktemp("mixed")
+    for log in good_logs[:2]:
+        shutil.copy(log, folder)
+    (folder / "sub").mkdir()
+    shutil.copy(good_logs[0], folder / "sub")
+    shutil.copy(SAMPLE / "star_ring6.mcap", folder)
+    write_truncated_log(SAMPLE / "star_ring6.mcap", folder / "corrupt.mcap")
+    (folder / "empty.mcap").write_bytes(b"")
+    write_tf_only_log(folder / "tf_only.mcap")
+    out = folder.parent / f"{folder.name}-out"
+    args = ["batch", str(folder), "-o", str(out), "--jobs", "2",
+            "--voxel-size", str(FAST["voxel_size"])]
+    code = main(args)
+    return folder, out, args, code
+
+
+def test_bad_logs_become_failure_rows_and_the_exit_code_says_so(mixed, capsys):
+    _, out, _, code = mixed
+    assert code == 1
+    summary = json.loads((out / "summary.json").read_text())
+    rows = {r["object"]: r for r in summary["objects"]}
+    assert set(rows) == {"dumbbell_0", "dumbbell_1", "sub__dumbbell_0", "star_ring6",
+                         "corrupt", "empty", "tf_only"}
+    for name in ("dumbbell_0", "dumbbell_1", "sub__dumbbell_0", "star_ring6"):
+        assert rows[name]["status"] == "ok" and rows[name]["audit"] == "pass", name
+    assert rows["dumbbell_0"]["caging_sets"] >= 1
+    assert rows["corrupt"]["status"] == "failed" and "damaged" in rows["corrupt"]["note"]
+    assert rows["empty"]["status"] == "failed" and "empty.mcap" in rows["empty"]["note"]
+    assert rows["tf_only"]["status"] == "failed" and "range data" in rows["tf_only"]["note"]
+    # one folder per object: the same file name in two folders did not collide
+    a, b = (json.loads((out / "objects" / n / "result.json").read_text())
+            for n in ("dumbbell_0", "sub__dumbbell_0"))
+    assert a["log"] != b["log"] and a["fingerprint"]["input_sha256"] == \
+        b["fingerprint"]["input_sha256"]
+    csv_lines = (out / "summary.csv").read_text().strip().splitlines()
+    assert len(csv_lines) == 1 + 7
+    assert not _leftovers(out)
+
+
+def test_a_rerun_keeps_finished_results_and_retries_failures(mixed):
+    folder, out, _, _ = mixed
+    before = _stamps(out)
+    summary = run_batch(folder, out, settings_from({"voxel_size": FAST["voxel_size"]}))
+    states = {r["object"]: r["state"] for r in summary.rows}
+    assert {n for n, s in states.items() if s == "up to date"} == {
+        "dumbbell_0", "dumbbell_1", "sub__dumbbell_0", "star_ring6"}
+    assert {n for n, s in states.items() if s == "computed"} == {"corrupt", "empty", "tf_only"}
+    after = _stamps(out)
+    for name in ("dumbbell_0", "dumbbell_1", "sub__dumbbell_0", "star_ring6"):
+        assert after[name] == before[name], name
+    # new bytes under an old name: only that object is computed again
+    shutil.copy(folder / "dumbbell_1.mcap", folder / "sub" / "dumbbell_0.mcap")
+    summary = run_batch(folder, out, settings_from({"voxel_size": FAST["voxel_size"]}))
+    states = {r["object"]: r["state"] for r in summary.rows}
+    assert states["sub__dumbbell_0"] == "computed" and states["dumbbell_0"] == "up to date"
+    assert summary.exit_code == 1
+
+
+def _start_batch(folder: Path, out: Path, jobs: int) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "scan2cage", "batch", str(folder), "-o", str(out),
+         "--jobs", str(jobs)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, start_new_session=True)
+
+
+def test_a_killed_batch_resumes_without_recomputing_what_it_finished(good_logs, tmp_path):
+    out = tmp_path / "out"
+    folder = good_logs[0].parent
+    proc = _start_batch(folder, out, jobs=2)
+    deadline = time.monotonic() + 120
+    while not _stamps(out) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the batch and its workers, mid-run
+    proc.wait()
+    finished = _stamps(out)
+    assert 1 <= len(finished) < len(good_logs), "the kill must land mid-run"
+    for name in finished:  # what is there is complete
+        assert json.loads((out / "objects" / name / "result.json").read_text())["status"] == "ok"
+    summary = run_batch(folder, out, settings_from({}), jobs=2)
+    assert summary.counts["up_to_date"] == len(finished)
+    assert summary.counts["computed"] == len(good_logs) - len(finished)
+    assert summary.counts["ok"] == len(good_logs)
+    after = _stamps(out)
+    assert all(after[name] == stamp for name, stamp in finished.items())
+    assert not _leftovers(out)  # the killed run's temporary folders were cleaned
+
+
+def test_ctrl_c_stops_the_batch_and_leaves_only_complete_results(good_logs, tmp_path):
+    out = tmp_path / "out"
+    proc = _start_batch(good_logs[0].parent, out, jobs=2)
+    deadline = time.monotonic() + 120
+    while not _stamps(out) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C does: batch and workers
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err
+    docs = [json.loads(p.read_text()) for p in (out / "objects").glob("*/result.json")]
+    assert 1 <= len(docs) < len(good_logs)
+    assert all(d["status"] == "ok" for d in docs)  # no failure row for interrupted objects
+    assert not _leftovers(out)
+
+
+def test_two_batches_at_once_never_compute_the_same_object(good_logs, tmp_path):
+    out = tmp_path / "out"
+    folder = good_logs[0].parent
+    first, second = _start_batch(folder, out, 1), _start_batch(folder, out, 1)
+    outputs = [p.communicate(timeout=300) for p in (first, second)]
+    assert first.returncode == 0 and second.returncode == 0, outputs
+    computed = [int(re.search(r"(\d+) computed", o).group(1)) for o, _ in outputs]
+    assert sum(computed) == len(good_logs), outputs  # each object exactly once
+    docs = [json.loads(p.read_text()) for p in (out / "objects").glob("*/result.json")]
+    assert len(docs) == len(good_logs) and all(d["status"] == "ok" for d in docs)
+    assert not _leftovers(out)
+
+
+def test_dask_gives_the_same_summary_as_local_processes(good_logs, tmp_path):
+    from distributed import LocalCluster
+
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    shutil.copy(good_logs[2], folder)
+    write_truncated_log(good_logs[3], folder / "cut.mcap")
+    settings = settings_from({})
+    local = run_batch(folder, tmp_path / "local", settings, jobs=1)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster:
+        remote = run_batch(folder, tmp_path / "dask", settings,
+                           dask_scheduler=cluster.scheduler_address)
+    assert [r["object"] for r in remote.rows] == ["cut", "dumbbell_2"]
+    assert remote.counts == local.counts and remote.exit_code == local.exit_code == 1
+    for a, b in zip(local.rows, remote.rows, strict=True):
+        assert {k: a[k] for k in COMPARED} == pytest.approx({k: b[k] for k in COMPARED})
+    assert (tmp_path / "dask" / "index.html").is_file()

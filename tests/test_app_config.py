@@ -1,0 +1,92 @@
+"""Run parameters: precedence flag > config file > log metadata > default, each source recorded."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from scan2cage.app.config import LogFacts, load_config_file, resolve_config, settings_from
+from scan2cage.app.fingerprint import fingerprint
+from scan2cage.errors import InvalidInput
+from scan2cage.perception.assumptions import SensorAssumptions
+
+GENERATION = {"assumptions": {"range_noise_bound_m": 0.003, "surface_tolerance_m": 1e-5,
+                              "min_wall_thickness_m": 0.02, "min_feature_radius_m": 0.005,
+                              "pose_error_translation_m": 0.001,
+                              "pose_error_rotation_rad": 0.002},
+              "support_plane_z_m": 0.75}
+
+
+def test_each_value_comes_from_the_highest_source_that_has_it(tmp_path):
+    cfg_file = tmp_path / "run.toml"
+    cfg_file.write_text("fingers = 4\nceiling = 0.01\n[assumptions]\nrange_noise = 0.002\n"
+                        "min_thickness = 0.05\n")
+    settings = settings_from({"fingers": 3, "min_thickness": 0.04}, load_config_file(cfg_file))
+    cfg = resolve_config(settings, LogFacts(2, "range", GENERATION))
+    params, assumed = cfg.parameters(), cfg.assumption_records()
+    assert params["fingers"] == {"value": 3, "source": "flag"}
+    assert params["ceiling"] == {"value": 0.01, "source": "config"}
+    assert params["dispersion"] == {"value": "pairwise", "source": "default"}
+    assert assumed["min_thickness"] == {"value": 0.04, "source": "flag"}
+    assert assumed["range_noise"] == {"value": 0.002, "source": "config"}
+    assert assumed["min_feature_radius"]["value"] == 0.005
+    assert assumed["min_feature_radius"]["source"].startswith("log (generation.json")
+    assert assumed["neighbour_gap"] == {"value": SensorAssumptions().neighbour_gap,
+                                        "source": "default"}
+
+
+def test_a_synthetic_logs_declared_error_bound_includes_its_surface_tolerance():
+    cfg = resolve_config(settings_from({}), LogFacts(2, "range", GENERATION))
+    assert math.isclose(cfg.assumptions.range_noise, 0.003 + 1e-5)
+    assert cfg.assumptions.pose_error_rotation == 0.002
+    # 2D: the grid cell follows ρ (a resolution, sound at any value) and τ follows the cell
+    assert cfg.assumptions.voxel_size == pytest.approx(0.001)
+    assert cfg.sources["assumptions.voxel_size"].startswith("derived")
+    assert cfg.simplify_tolerance == cfg.assumptions.voxel_size
+
+
+def test_3d_logs_cut_at_the_declared_table_and_2d_logs_do_not():
+    assert resolve_config(settings_from({}), LogFacts(3, "range", GENERATION)).z_cut == 0.75
+    assert resolve_config(settings_from({}), LogFacts(2, "range", GENERATION)).z_cut is None
+    flagged = resolve_config(settings_from({"z_cut": 0.8}), LogFacts(3, "range", GENERATION))
+    assert (flagged.z_cut, flagged.sources["z_cut"]) == (0.8, "flag")
+
+
+def test_a_real_log_without_metadata_uses_the_defaults():
+    cfg = resolve_config(settings_from({}), LogFacts(3, "range"))
+    assert cfg.assumptions == SensorAssumptions()
+    assert all(v == "default" for k, v in cfg.sources.items() if k.startswith("assumptions."))
+
+
+@pytest.mark.parametrize("text, message", [
+    ("fingrs = 3\n", "unknown keys ['fingrs']"),
+    ("[assumptions]\nrange_nois = 1\n", "unknown assumptions ['range_nois']"),
+    ("fingers = \n", "not valid TOML"),
+])
+def test_config_file_mistakes_are_named(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(InvalidInput, match=message.replace("[", r"\[").replace("]", r"\]")):
+        load_config_file(path)
+
+
+@pytest.mark.parametrize("flags, message", [
+    ({"fingers": 1}, "fingers must be an integer >= 2"),
+    ({"space": "4d"}, "space must be one of"),
+    ({"ceiling": -1.0}, "ceiling must be a positive number"),
+    ({"range_noise": 0.02}, "min_thickness t = 0.02 m must exceed 2·range_noise"),
+])
+def test_bad_values_are_rejected(flags, message):
+    with pytest.raises(InvalidInput, match=message):
+        resolve_config(settings_from(flags), LogFacts(2, "range", GENERATION))
+
+
+def test_fingerprint_changes_with_bytes_and_values_but_not_with_where_a_value_came_from(tmp_path):
+    log = tmp_path / "a.mcap"
+    log.write_bytes(b"one")
+    base = fingerprint(log, settings_from({"fingers": 3}))
+    assert fingerprint(log, settings_from({}, {"fingers": 3}))["digest"] == base["digest"]
+    assert fingerprint(log, settings_from({"fingers": 4}))["digest"] != base["digest"]
+    log.write_bytes(b"two")
+    assert fingerprint(log, settings_from({"fingers": 3}))["digest"] != base["digest"]

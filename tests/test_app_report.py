@@ -1,0 +1,104 @@
+"""The dataset page in a real browser (headless Chromium): images load, the table sorts,
+links resolve; ``scan2cage report`` rebuilds it from the results alone."""
+
+from __future__ import annotations
+
+import html
+import json
+import re
+import shutil
+
+import pytest
+from app_helpers import (
+    FAST,
+    SAMPLE,
+    chromium_dump,
+    local_refs,
+    write_dumbbell_log,
+    write_truncated_log,
+)
+
+from scan2cage.app.batch import run_batch
+from scan2cage.app.config import settings_from
+from scan2cage.cli import main
+
+PROBE = """
+window.addEventListener('load', function () {
+  var out = {images: Array.from(document.images).map(function (i) {
+    return [i.getAttribute('src'), i.naturalWidth]; })};
+  var ths = Array.from(document.querySelectorAll('#objects th'));
+  var order = function () { return Array.from(document.querySelectorAll('#objects tbody tr'))
+    .map(function (r) { return r.cells[0].textContent; }); };
+  var click = function (name) { ths.find(function (th) { return th.textContent === name; })
+    .click(); return order(); };
+  out.initial = order();
+  out.time_up = click('run time (s)');
+  out.time_down = click('run time (s)');
+  out.object_up = click('object');
+  out.object_down = click('object');
+  var pre = document.createElement('pre'); pre.id = 'probe';
+  pre.textContent = JSON.stringify(out); document.body.appendChild(pre);
+});
+"""
+
+
+@pytest.fixture(scope="module")
+def batch_out(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("logs")
+    write_dumbbell_log(folder / "dumbbell.mcap")
+    shutil.copy(SAMPLE / "star_ring6.mcap", folder)
+    write_truncated_log(SAMPLE / "star_ring6.mcap", folder / "cut.mcap")
+    out = folder.parent / "out"
+    summary = run_batch(folder, out, settings_from({"voxel_size": FAST["voxel_size"]}), jobs=2)
+    return out, summary
+
+
+def test_the_page_renders_with_every_image_and_the_table_sorts(batch_out):
+    out, _ = batch_out
+    dom = chromium_dump(out / "index.html", PROBE)
+    probe = json.loads(html.unescape(re.search(r'<pre id="probe">(.*?)</pre>', dom, re.S)[1]))
+    assert {src for src, _ in probe["images"]} == {"margin_vs_gap.png", "time_vs_cells.png"}
+    assert all(width > 0 for _, width in probe["images"]), probe["images"]  # none broken
+    rows = json.loads((out / "summary.json").read_text())["objects"]
+    by_time = [r["object"] for r in sorted(rows, key=lambda r: r["run_time_s"])]
+    assert probe["time_up"] == by_time and probe["time_down"] == by_time[::-1]
+    assert probe["time_down"] != probe["initial"]  # the click really reordered the rows
+    names = sorted(r["object"] for r in rows)
+    assert probe["initial"] == names == probe["object_up"]
+    assert probe["object_down"] == names[::-1]
+
+
+def test_every_link_resolves_to_a_file(batch_out):
+    out, _ = batch_out
+    index = (out / "index.html").read_text()
+    refs = local_refs(index)
+    assert {"summary.csv", "summary.json", "objects/dumbbell/report.html",
+            "objects/cut/report.html", "objects/star_ring6/report.html"} <= set(refs)
+    for ref in refs:
+        assert (out / ref).is_file(), ref
+        if ref.endswith("report.html"):  # and the object pages' own links
+            page = out / ref
+            for inner in local_refs(page.read_text()):
+                assert (page.parent / inner).is_file(), (ref, inner)
+
+
+def test_failure_rows_carry_their_error(batch_out):
+    out, summary = batch_out
+    index = (out / "index.html").read_text()
+    cut = next(r for r in summary.rows if r["object"] == "cut")
+    assert cut["status"] == "failed" and "damaged" in cut["note"]
+    assert html.escape(cut["note"]) in index
+    assert "<h2>Failures</h2>" in index
+
+
+def test_report_rebuilds_the_page_from_the_results(batch_out, capsys, tmp_path):
+    out, _ = batch_out
+    for name in ("index.html", "summary.csv", "summary.json", "margin_vs_gap.png"):
+        (out / name).unlink()
+    assert main(["report", str(out)]) == 0
+    assert "dataset report:" in capsys.readouterr().out
+    rows = json.loads((out / "summary.json").read_text())["objects"]
+    assert [r["object"] for r in rows] == ["cut", "dumbbell", "star_ring6"]
+    assert (out / "margin_vs_gap.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "no objects/ folder" in capsys.readouterr().err

@@ -1,0 +1,195 @@
+"""``scan2cage run``: one log end to end, checked against its ground truth independently.
+
+The truth is read from the log with the plain mcap reader and caged here with
+the exact-shape solver; the run's own audit must agree, and on the 2D sample
+set it must pass for every log.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import shapely
+from app_helpers import (
+    FAST,
+    SAMPLE,
+    SAMPLE_2D,
+    local_refs,
+    with_false_truth,
+    write_dumbbell_log,
+    write_truncated_log,
+)
+from shapely.geometry import shape
+from synthetic_helpers import read_log
+
+from scan2cage.api import cage, family_from_polygons
+from scan2cage.app.batch import run_batch
+from scan2cage.app.config import settings_from
+from scan2cage.cli import main
+from scan2cage.output import load_cagemap
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def dumbbell_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("run")
+    log = write_dumbbell_log(folder / "dumbbell.mcap")
+    out = folder / "out"
+    code = main(["run", str(log), "-o", str(out), "--fingers", "2"])
+    return log, out, code, json.loads((out / "result.json").read_text())
+
+
+def test_run_cages_the_neck_and_every_claim_holds_for_the_true_shape(dumbbell_run):
+    log, out, code, doc = dumbbell_run
+    assert code == 0 and doc["status"] == "ok"
+    assert doc["caging_space"] == {"path": "plane", "dimension": 2}
+    sets = doc["cage"]["caging_sets"]
+    assert len(sets) >= 1
+    truth_doc = json.loads(read_log(log).attachments["ground_truth.geojson"][1])
+    truth = shape(truth_doc.get("geometry", truth_doc))
+    exact = cage(family_from_polygons(truth), 2)
+    family_map = load_cagemap(out / "cagemap.npz")
+    best_true = max(s.max_dispersion for s in exact.caging_sets)
+    for s in sets:
+        rep = s["representative"]
+        # two fingers pinching the bar from both sides, between the heads
+        (x0, y0), (x1, y1) = rep
+        assert y0 * y1 < 0 and abs(x0) < 0.06 and abs(x1) < 0.06
+        assert not shapely.contains_xy(truth, [x0, x1], [y0, y1]).any()
+        q = exact.query(rep)
+        assert q.caging and q.max_dispersion >= s["max_dispersion"] - 1e-9  # Lemma 1
+        # the representative touches P⁺ (the map calls that invalid); a little further out
+        # it is in its set
+        off = [[x0, 1.05 * y0], [x1, 1.05 * y1]]
+        assert family_map.query(off).caging_set == s["id"]
+        assert s["max_dispersion"] <= best_true + 1e-9
+    audit = doc["audit"]
+    assert audit["passed"] and audit["formations_checked"] > len(sets)
+    assert audit["true_sets_found"] >= 1
+    assert all(0 < v <= 1 for v in audit["margin_kept"].values())
+
+
+def test_every_parameter_and_assumption_says_where_it_came_from(dumbbell_run):
+    _, _, _, doc = dumbbell_run
+    assert doc["parameters"]["fingers"] == {"value": 2, "source": "flag"}
+    assert doc["parameters"]["ceiling"]["source"] == "default"
+    a = doc["assumptions"]
+    assert a["range_noise"]["source"].startswith("log (generation.json range_noise_bound_m")
+    assert a["min_feature_radius"] == {"value": 0.012, "source":
+                                       "log (generation.json min_feature_radius_m)"}
+    assert a["voxel_size"]["source"].startswith("derived")
+    assert math.isclose(a["voxel_size"]["value"], 0.2 * 0.012)
+    assert set(doc["fingerprint"]) == {"input_sha256", "settings_sha256", "scan2cage_version",
+                                       "digest"}
+    assert set(doc["timings_s"]) >= {"ingest", "bounds", "simplify", "cage", "cage_inner",
+                                     "audit", "figures", "report"}
+
+
+def test_the_object_page_links_only_to_files_that_exist(dumbbell_run):
+    _, out, _, _ = dumbbell_run
+    page = (out / "report.html").read_text()
+    refs = local_refs(page)
+    assert {"family.png", "caging_sets.png", "inner_caging_sets.png",
+            "truth_caging_sets.png", "cagemap.npz", "result.json"} <= set(refs)
+    for ref in refs:
+        assert (out / ref).is_file(), ref
+    for section in ("Observed points and bounds", "Caging sets", "P⁻ alone", "Soundness audit",
+                    "Assumptions the bounds rest on", "Timings per stage", "Warnings"):
+        assert section in page
+    assert "http://" not in page and "https://" not in page  # nothing from elsewhere
+
+
+def test_the_saved_cage_map_answers_queries(dumbbell_run, capsys):
+    _, out, _, doc = dumbbell_run
+    rep = doc["cage"]["caging_sets"][0]["representative"]
+    capsys.readouterr()
+    assert main(["query", str(out / "cagemap.npz"),
+                 "--formation", " ".join(f"{x},{1.05 * y}" for x, y in rep)]) == 0
+    answer = json.loads(capsys.readouterr().out)
+    assert answer["caging"] and answer["caging_set"] == 0
+
+
+def test_a_log_whose_object_is_smaller_than_it_says_fails_the_audit_loudly(dumbbell_run,
+                                                                          tmp_path, capsys):
+    """The same scans, but the attached 'truth' is the dumbbell shrunk to 85 %: the family's
+    claims (made for the scanned, bigger object) no longer hold for it."""
+    log, _, _, _ = dumbbell_run
+    liar = with_false_truth(log, tmp_path / "liar.mcap", 0.85)
+    out = tmp_path / "liar"
+    code = main(["run", str(liar), "-o", str(out), "--fingers", "2"])
+    err = capsys.readouterr().err
+    doc = json.loads((out / "result.json").read_text())
+    assert code == 3 and doc["status"] == "audit_failed"
+    assert "SOUNDNESS AUDIT FAILED" in err
+    audit = doc["audit"]
+    assert audit["failures"], "the pinch formations must be found broken"
+    assert audit["containment"]["carved"]["inner_outside_truth_m2"] > \
+        audit["bounds_tolerance_m2"]
+    assert "SOUNDNESS AUDIT FAILED" in (out / "report.html").read_text()
+
+
+def test_a_damaged_log_gives_exit_2_and_a_failure_page(tmp_path, capsys):
+    log = write_truncated_log(SAMPLE / "star_ring6.mcap", tmp_path / "cut.mcap")
+    out = tmp_path / "cut"
+    assert main(["run", str(log), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("scan2cage run: error: ") and "cut.mcap" in err
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["status"] == "failed" and doc["error"]["type"] == "InvalidInput"
+    assert doc["error"]["message"] in (out / "report.html").read_text()
+    assert not list(tmp_path.glob(".cut.tmp-*"))  # no temporary folder left behind
+
+
+def test_ctrl_c_leaves_no_result_and_no_temporary_folder(dumbbell_run, tmp_path):
+    log, _, _, _ = dumbbell_run
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "scan2cage", "run", str(log), "-o", str(out)],
+                            cwd=REPO, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob(".out.tmp-*")) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.5)  # into the pipeline's stages
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err
+    assert not out.exists() and not list(tmp_path.glob(".out.*"))
+
+
+@pytest.fixture(scope="module")
+def sample_2d(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sample2d")
+    for name in SAMPLE_2D:
+        shutil.copy(SAMPLE / f"{name}.mcap", folder)
+    out = folder / "out"
+    summary = run_batch(folder, out, settings_from({**FAST, "fingers": 2}), jobs=2)
+    return {r["object"]: r for r in summary.rows}, out
+
+
+@pytest.mark.parametrize("name", SAMPLE_2D)
+def test_the_audit_passes_on_every_2d_sample_log(sample_2d, name):
+    rows, out = sample_2d
+    doc = json.loads((out / "objects" / name / "result.json").read_text())
+    assert rows[name]["audit"] == "pass", rows[name]["note"]
+    assert doc["status"] == "ok"
+    assert doc["audit"]["bounds_contain_truth"]
+    assert doc["audit"]["formations_checked"] >= doc["cage"]["count"]
+
+
+def test_the_fine_sample_scan_cages_the_family_and_finds_the_true_cage(sample_2d):
+    """The precise, dense scan closes P⁻ around the neck: the family is caged, every claim
+    holds for the true shape, and the true caging set is found (the coarse scans' fragmented
+    P⁻ cages nothing, which is sound but shows why the fine log is in the sample)."""
+    _, out = sample_2d
+    doc = json.loads((out / "objects" / "dumbbell_fine_ring12" / "result.json").read_text())
+    assert doc["cage"]["count"] >= 1 and doc["cage"]["best_margin"] > 0
+    assert doc["cage_inner"]["count"] >= doc["cage"]["count"]
+    assert doc["audit"]["passed"] and doc["audit"]["true_sets_found"] >= 1
