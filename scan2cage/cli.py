@@ -101,7 +101,9 @@ def add_assumption_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--range-noise", type=float, default=d.range_noise, metavar="EPS",
                    help=f"bound ε on every range error (default {d.range_noise})")
     g.add_argument("--min-thickness", type=float, default=d.min_thickness, metavar="T",
-                   help=f"walls are at least T thick, T > 2ε (default {d.min_thickness})")
+                   help="the object is a union of balls of diameter T: walls at least T "
+                   f"thick AND convex corners rounded with radius ≥ T/2; T > 2ε (default "
+                   f"{d.min_thickness})")
     g.add_argument("--min-feature-radius", type=float, default=d.min_feature_radius,
                    metavar="R", help="convex parts curve with radius ≥ R, no sharp corners "
                    f"(default {d.min_feature_radius})")
