@@ -193,3 +193,17 @@ def test_the_fine_sample_scan_cages_the_family_and_finds_the_true_cage(sample_2d
     assert doc["cage"]["count"] >= 1 and doc["cage"]["best_margin"] > 0
     assert doc["cage_inner"]["count"] >= doc["cage"]["count"]
     assert doc["audit"]["passed"] and doc["audit"]["true_sets_found"] >= 1
+
+
+def test_a_ceiling_that_prunes_vertices_is_a_warning(dumbbell_run, tmp_path):
+    log, _, _, doc = dumbbell_run
+    best = doc["cage"]["best_margin"] + max(s["min_dispersion"]
+                                            for s in doc["cage"]["caging_sets"])
+    out = tmp_path / "capped"
+    assert main(["run", str(log), "-o", str(out), "--fingers", "2", "--no-audit",
+                 "--ceiling", str(best / 4)]) == 0
+    capped = json.loads((out / "result.json").read_text())
+    pruned = capped["cage"]["stats"]["pruned"]["vertices"]["ceiling"]
+    assert pruned > 0
+    assert any(f"{pruned} of" in w["message"] and "ceiling" in w["message"]
+               for w in capped["warnings"])

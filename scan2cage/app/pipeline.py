@@ -175,6 +175,15 @@ def _truth_polygon(attachments: dict[str, bytes], z: float | None) -> BaseGeomet
     return None
 
 
+def _warn_pruned(cm: CageMap, run: _Run) -> None:
+    """Roadmap vertices the dispersion ceiling left out: their answer is only "≥ ceiling"."""
+    pruned = cm.stats.get("pruned", {}).get("vertices", {}).get("ceiling", 0)
+    if pruned:
+        run.warn("cage", f"{pruned} of {cm.stats.get('vertices_total', '?')} roadmap vertices "
+                         f"pruned by the dispersion ceiling (their formations are reported as "
+                         f"'≥ ceiling', not solved)")
+
+
 def _sets_summary(cm: CageMap | None) -> dict[str, Any]:
     if cm is None:
         return {"caging_sets": [], "count": 0, "best_margin": None, "stats": {}}
@@ -336,6 +345,7 @@ def _pipeline(log_path: Path, run: _Run, settings: dict[str, Any]) -> None:
         run.stage("cage_inner", lambda: None)
     else:
         family_map = run.stage("cage", lambda: solve(pf.inner, pf.outer))
+        _warn_pruned(family_map, run)
         inner_map = run.stage("cage_inner", lambda: solve(pf.inner))
         save_cagemap(family_map, run.tmp / "cagemap.npz")
         (run.tmp / "cage.json").write_text(json.dumps(
@@ -384,6 +394,7 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run) -> bool:
     try:
         family = run.stage("simplify", simplify)
         family_map = run.stage("cage", lambda: solve(family))
+        _warn_pruned(family_map, run)
     except (Scan2CageError, ImportError, AttributeError, ValueError) as exc:
         if cfg.space == "3d":
             raise
