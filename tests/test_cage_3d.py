@@ -176,3 +176,24 @@ def test_two_fingers_equal_the_plain_reference_in_3d():
         d = result.dstar[result._vertex_index(tuple(sorted(v)))]
         assert d <= d_ref + tol  # never above: sound
         assert d == pytest.approx(d_ref, rel=1e-6, abs=tol)
+
+
+def test_stats_say_what_was_pruned_and_why():
+    cx = build_spatial_complex(_exact(_dumbbell(0.23, BAR)))
+    free = solve(cx, make_dispersion("pairwise", 3))
+    capped = solve(cx, make_dispersion("pairwise", 3), ceiling=0.2)
+    for result in (free, capped):
+        s, pruned = result.stats, result.stats["pruned"]
+        assert pruned["vertices"]["symmetry"] == cx.n_cells**3 - s["vertices_total"]
+        assert pruned["vertices"]["ceiling"] == s["vertices_pruned_by_ceiling"]
+        # every built vertex is caging or ruled out for exactly one reason
+        assert sum(pruned["not_caging"].values()) + s["caging_vertices"] == s["vertices"]
+        assert pruned["not_caging"]["escapes_at_zero"] >= cx.n_cells  # the collapsed ones
+        assert pruned["edges"]["ceiling"] <= pruned["edges"]["lower_bound"]
+    assert free.stats["pruned"]["vertices"]["ceiling"] == 0
+    assert free.stats["pruned"]["edges"]["pruned_target"] == 0
+    assert capped.stats["pruned"]["vertices"]["ceiling"] > 0
+    assert capped.stats["pruned"]["edges"]["pruned_target"] > 0
+    # a ceiling above d* changes no caging set
+    assert [(c.max_dispersion, c.vertices) for c in capped.caging_sets] == \
+        [(c.max_dispersion, c.vertices) for c in free.caging_sets]

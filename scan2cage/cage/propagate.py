@@ -25,9 +25,11 @@ from numba.typed import List
 from scan2cage.cage.kernels import pairwise_element
 from scan2cage.cage.roadmap import index_of
 
-__all__ = ["Search", "advance", "new_search", "relax", "run_pairwise", "vertex_bound"]
+__all__ = ["N_COUNTERS", "Search", "advance", "new_search", "relax", "run_pairwise",
+           "vertex_bound"]
 
 BATCH = 256
+N_COUNTERS = 6
 
 
 @njit(cache=True)
@@ -109,13 +111,18 @@ def _expand(v, graph, dstar, final, eheap, lazy, counters):
             f = cell_facets[q]
             b = facet_cells[f, 0] if facet_cells[f, 1] == a else facet_cells[f, 1]
             w = index_of(neighbour(t, j, b, symmetric), symmetric, n_cells, binom, ranks, dense)
-            if w < 0 or final[w]:
+            if w < 0:
+                counters[4] += 1  # the target was pruned: its bound reaches the ceiling
+                continue
+            if final[w]:
                 continue
             key = dstar[v]
             if lazy:
                 key = max(key, _edge_bound(t, j, f, W, Dcc, Dfc))
             if key >= dstar[w] or key >= ceiling:
                 counters[2] += 1
+                if key >= ceiling:
+                    counters[5] += 1
                 continue
             heapq.heappush(eheap, (key, np.int64(v), np.int64(j), np.int64(f), np.int64(w)))
             counters[1] += 1
@@ -125,7 +132,9 @@ def _expand(v, graph, dstar, final, eheap, lazy, counters):
 def advance(graph, dstar, final, vheap, eheap, lazy, counters, b_key, b_u, b_w, b_elem):
     """Run the search until edges need values; return how many were put in the batch (0 = done).
 
-    counters: [vertices settled, edges queued, edges skipped by bound, edges solved].
+    counters: [vertices settled, edges queued, edges skipped by bound (ceiling included),
+    edges solved, edges to pruned vertices, edges skipped because their bound reaches the
+    ceiling] (``N_COUNTERS``).
     """
     verts, n_cells = graph[0], graph[3]
     cap = b_key.shape[0]
@@ -201,7 +210,7 @@ class Search:
         self.dstar = np.full(n_vertices, np.inf)
         self.final = np.zeros(n_vertices, dtype=np.bool_)
         self.vheap, self.eheap = _new_heaps()
-        self.counters = np.zeros(4, dtype=np.int64)
+        self.counters = np.zeros(N_COUNTERS, dtype=np.int64)
         _seed(graph, self.dstar, self.vheap)
 
     def run(self, solve_lower_bounds) -> None:

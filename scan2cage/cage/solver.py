@@ -213,9 +213,10 @@ def solve(
     t3 = time.perf_counter()
     dstar_eff = np.minimum(dstar, ceil)
     valid = ~cx.inside_outer[verts].any(axis=1)
-    candidates = np.flatnonzero(
-        valid & np.isfinite(dstar_eff) & (_vertex_bounds(verts, W, Dcc) < dstar_eff - tol)
-    )
+    reached = np.isfinite(dstar_eff)
+    free = dstar_eff <= tol  # d* ≈ 0: the formation escapes without spreading
+    bounded = _vertex_bounds(verts, W, Dcc) < dstar_eff - tol
+    candidates = np.flatnonzero(valid & reached & bounded)
     _, v_ub, v_X = elements.solve(verts[candidates])
     is_caging = v_ub < dstar_eff[candidates] - tol
     caging_ids = candidates[is_caging]
@@ -229,6 +230,13 @@ def solve(
     cheap = _cheap_bounds(e_elems, n, W, Dcc, Dfc)
     try_join = np.flatnonzero(cheap < limit)
     join = np.zeros(len(us), dtype=bool)
+    rejected = {  # vertices that are not caging, by the first reason that rules them out
+        "finger_in_outer": int((~valid).sum()),
+        "unreached": int((valid & ~reached).sum()),
+        "escapes_at_zero": int((valid & reached & free).sum()),
+        "cell_distance_bound": int((valid & reached & ~free & ~bounded).sum()),
+        "least_dispersion": int(len(candidates) - len(caging_ids)),
+    }
     if len(try_join):
         e_ub = elements.solve(e_elems[try_join])[1]
         join[try_join] = np.maximum(np.maximum(ub_of[us[try_join]], ub_of[ws[try_join]]), e_ub) \
@@ -248,6 +256,8 @@ def solve(
         "vertices_total": total,
         "vertices": len(verts),
         "vertices_pruned_by_ceiling": total - len(verts),
+        "pruned": _pruned(n, phi, symmetric, total, len(verts), c, rejected, ceiling,
+                          len(us), len(try_join)),
         "edges_total": _edge_count(n, phi, cx.n_facets, symmetric),
         "edges_queued": int(c[1]),
         "edges_skipped_by_bound": int(c[2]),
@@ -281,6 +291,40 @@ def solve(
         parameters={**asdict(options), "ceiling": ceiling, "tolerance_abs": tol,
                     "scale": scale},
     )
+
+
+def _pruned(n: int, phi: int, symmetric: bool, total: int, alive: int, counters: np.ndarray,
+            rejected: dict[str, int], ceiling: float | None, caging_edges: int,
+            caging_edges_solved: int) -> dict[str, object]:
+    """Which work was left out and why (counts; ``stats["pruned"]``).
+
+    * ``vertices``: roadmap vertices never built — ``symmetry``: ordered tuples folded into
+      multisets (fact 4); ``ceiling``: their pairwise cell-distance bound
+      Σ w_jk dist(W_j, W_k)² reaches the dispersion ceiling (fact 6).
+    * ``edges``: one-finger edges never solved — ``pruned_target``: towards a vertex pruned
+      by the ceiling; ``lower_bound``: max(d*(u), cheap bound) cannot improve the target
+      (lazy evaluation); ``ceiling``: that key reaches the ceiling (a subset of
+      ``lower_bound``, as the key counted there).
+    * ``not_caging``: built vertices ruled out as caging, each by the first of
+      ``finger_in_outer`` (a finger in P⁺: not valid for the family), ``unreached`` (no
+      d* below the ceiling), ``escapes_at_zero`` (d* ≈ 0), ``cell_distance_bound`` (the
+      cell-distance bound is already ≥ d* − tolerance, no QP solved) and
+      ``least_dispersion`` (its solved least dispersion is ≥ d* − tolerance).
+    * ``caging_edges``: edges between caging vertices (step 5) and how many of them the
+      cell-distance bound settled without a QP.
+    """
+    ordered = vertex_count(n, phi, symmetric=False)
+    return {
+        "vertices": {"symmetry": ordered - total if symmetric else 0,
+                     "ceiling": total - alive,
+                     "ceiling_applied": ceiling is not None},
+        "edges": {"pruned_target": int(counters[4]),
+                  "lower_bound": int(counters[2]),
+                  "ceiling": int(counters[5])},
+        "not_caging": rejected,
+        "caging_edges": {"total": caging_edges,
+                         "settled_by_bound": caging_edges - caging_edges_solved},
+    }
 
 
 def _edge_count(n: int, phi: int, m: int, symmetric: bool) -> int:
