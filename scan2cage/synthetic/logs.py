@@ -23,7 +23,9 @@ Each log holds two metadata records and two attachments:
 ``generation["assumptions"]`` lists the values the bounds may assume for
 this log: the total range error bound (noise clip + ray-casting float32
 tolerance + depth quantisation), minimum feature radius ρ, minimum wall
-thickness, pose error, and the surface tolerance (the ground truth, a
+thickness t = min(the thinnest wall, 2ρ) (a convex fillet of radius ρ holds no
+inside disc or ball wider than 2ρ; the wall itself is ``object.min_wall_thickness_m``),
+pose error, and the surface tolerance (the ground truth, a
 polygon or mesh, is within it of a truly ρ-regular shape).
 
 Example:
@@ -237,7 +239,9 @@ def _common(generator: str, obj: Object2D | Object3D, seed: int, pose_noise: Pos
             poses: list[np.ndarray], views: str, range_error: float | None) -> dict[str, Any]:
     assumptions: dict[str, Any] = {
         "min_feature_radius_m": obj.min_feature_radius_m,
-        "min_wall_thickness_m": obj.min_wall_thickness_m,
+        # the t the bounds may assume: min(wall chord, 2ρ) (convex fillets of radius ρ hold
+        # no inside disc / ball wider than 2ρ); the chord itself is in object.*
+        "min_wall_thickness_m": obj.thickness_assumption_m,
         "surface_tolerance_m": obj.surface_tolerance_m,
         "pose_error_translation_m": pose_noise.translation_m,
         "pose_error_rotation_rad": pose_noise.rotation_rad,

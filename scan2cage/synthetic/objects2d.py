@@ -72,6 +72,26 @@ class Object2D:
     min_wall_thickness_m: float
     surface_tolerance_m: float
     params: dict[str, float | int | str] = field(default_factory=dict)
+    min_convex_radius_m: float | None = None  # smallest convex curvature radius; None: ρ
+
+    @property
+    def thickness_assumption_m(self) -> float:
+        """The minimum thickness t the bounds may assume: min(wall, 2 · convex radius).
+
+        The bounds need every surface point on a disc of diameter t inside the
+        object; at a convex fillet of radius ρ no disc wider than 2ρ touches the
+        surface from inside, however thick the wall (``min_wall_thickness_m``, the
+        shortest normal chord) is. Objects with rounded convex corners have
+        convex radius ρ; the dumbbell has none (its joints are concave). This is
+        what the logs' ground-truth ``assumptions`` report as ``min_wall_thickness_m``.
+
+        >>> l_shape().min_wall_thickness_m, l_shape().thickness_assumption_m  # 5 mm fillets
+        (0.03, 0.01)
+        >>> dumbbell().thickness_assumption_m  # the bar: no convex fillet
+        0.02
+        """
+        convex = self.min_convex_radius_m or self.min_feature_radius_m
+        return round(min(self.min_wall_thickness_m, 2 * convex), 9)
 
     def placed(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> Polygon:
         """The polygon rotated by ``yaw`` (radians) about its origin, then moved to (x, y).
@@ -157,7 +177,8 @@ def normal_chord_thickness(polygon: Polygon, chunk: int = 512) -> float:
 
 
 def _finish(name: str, raw: Polygon, fillet: float, quad_segs: int,
-            params: dict[str, float | int | str]) -> Object2D:
+            params: dict[str, float | int | str],
+            convex_radius: float | None = None) -> Object2D:
     """Round, check, centre and measure a raw construction."""
     shape = round_corners(raw, fillet, quad_segs)
     if not isinstance(shape, Polygon) or shape.is_empty or not shape.is_valid:
@@ -181,7 +202,7 @@ def _finish(name: str, raw: Polygon, fillet: float, quad_segs: int,
             f"of that radius)"
         )
     return Object2D(name, shape, fillet, round(thickness, 6), _tolerance(fillet, quad_segs),
-                    {**params, "fillet_radius": fillet, "quad_segs": quad_segs})
+                    {**params, "fillet_radius": fillet, "quad_segs": quad_segs}, convex_radius)
 
 
 def _tolerance(fillet: float, quad_segs: int) -> float:
@@ -216,8 +237,9 @@ def dumbbell(length: float = 0.18, head_radius: float = 0.035, bar_width: float 
     c = length / 2 - head_radius
     heads = [_disc(x, 0, head_radius, quad_segs, fillet_radius) for x in (-c, c)]
     raw = shapely.union_all([*heads, box(-c, -bar_width / 2, c, bar_width / 2)])
-    return _finish("dumbbell", raw, fillet_radius, quad_segs,
-                   {"length": length, "head_radius": head_radius, "bar_width": bar_width})
+    return _finish("dumbbell", raw, fillet_radius, quad_segs,  # convex parts: the heads
+                   {"length": length, "head_radius": head_radius, "bar_width": bar_width},
+                   convex_radius=head_radius)
 
 
 def l_shape(width: float = 0.12, height: float = 0.16, thickness: float = 0.03,

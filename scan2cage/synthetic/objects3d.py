@@ -71,6 +71,24 @@ class Object3D:
     mesh_edge_m: float
     surface_tolerance_m: float
     params: dict[str, float | int] = field(default_factory=dict)
+    min_convex_radius_m: float | None = None  # smallest convex curvature radius; None: ρ
+
+    @property
+    def thickness_assumption_m(self) -> float:
+        """The minimum thickness t the bounds may assume: min(wall, 2 · convex radius).
+
+        The bounds need every surface point on a ball of diameter t inside the
+        object; at a convex fillet of radius ρ no ball wider than 2ρ touches the
+        surface from inside, however thick the wall (``min_wall_thickness_m``, the
+        shortest normal chord) is. Filleted edges have convex radius ρ; the torus's
+        tube and the dumbbell's bar and heads are their own radii. This is what the
+        logs' ground-truth ``assumptions`` report as ``min_wall_thickness_m``.
+
+        >>> torus(edge_length=0.004).thickness_assumption_m  # tube radius 2 cm: 2ρ = wall
+        0.04
+        """
+        convex = self.min_convex_radius_m or self.min_feature_radius_m
+        return round(min(self.min_wall_thickness_m, 2 * convex), 9)
 
     def placed(self, x: float = 0.0, y: float = 0.0, z: float = 0.0,
                yaw: float = 0.0) -> trimesh.Trimesh:
@@ -164,7 +182,7 @@ def _check(name: str, fillet: float, thinnest: float) -> None:
 def _finish(name: str, sdf: Callable[[float, float, float], float],
             extent: tuple[tuple[float, float, float], tuple[float, float, float]], edge: float,
             feature_radius: float, thickness: float, profile_error: float,
-            params: dict[str, float | int]) -> Object3D:
+            params: dict[str, float | int], convex_radius: float | None = None) -> Object3D:
     """Mesh ``sdf`` inside ``extent``, measure its deviation, and stand it on z = 0."""
     mesh = mesh_sdf(sdf, _grown_bounds(*extent, edge), edge)
     probes = np.vstack([mesh.vertices, facet_probes(mesh)]).tolist()
@@ -172,7 +190,7 @@ def _finish(name: str, sdf: Callable[[float, float, float], float],
     tolerance = math.ceil((1.25 * deviation + profile_error) * 1e7) / 1e7
     mesh.vertices = mesh.vertices - np.array([0.0, 0.0, mesh.vertices[:, 2].min()])
     return Object3D(name, mesh, feature_radius, thickness, edge, tolerance,
-                    {**params, "edge_length": edge})
+                    {**params, "edge_length": edge}, convex_radius)
 
 
 def facet_probes(mesh: trimesh.Trimesh) -> np.ndarray:
@@ -220,7 +238,7 @@ def torus(major_radius: float = 0.055, minor_radius: float = 0.02,
 
     e = R + r
     return _finish("torus", sdf, ((-e, -e, -r), (e, e, r)), edge_length, min(r, R - r), 2 * r,
-                   0.0, {"major_radius": R, "minor_radius": r})
+                   0.0, {"major_radius": R, "minor_radius": r}, convex_radius=r)
 
 
 def dumbbell(length: float = 0.18, head_radius: float = 0.03, bar_radius: float = 0.01,
@@ -244,7 +262,8 @@ def dumbbell(length: float = 0.18, head_radius: float = 0.03, bar_radius: float 
     return _finish("dumbbell", sdf, ((-h, -r, -r), (h, r, r)), edge_length, fillet_radius,
                    2 * bar_radius, error,
                    {"length": length, "head_radius": head_radius, "bar_radius": bar_radius,
-                    "fillet_radius": fillet_radius})
+                    "fillet_radius": fillet_radius},
+                   convex_radius=min(bar_radius, head_radius))  # its fillets are concave
 
 
 def l_bracket(length: float = 0.10, height: float = 0.08, width: float = 0.06,
