@@ -34,7 +34,7 @@ import numpy as np
 
 from scan2cage.errors import InvalidInput, UnsupportedMessage
 from scan2cage.ingest.camera import camera_model_from_info
-from scan2cage.ingest.colourimage import CameraView, read_colour_image
+from scan2cage.ingest.colourimage import COLOUR_ENCODINGS, CameraView, read_colour_image
 from scan2cage.ingest.depthimage import DEPTH_ENCODINGS, read_depth_image
 from scan2cage.ingest.laserscan import DEFAULT_MAX_TILT_RAD, read_laserscan
 from scan2cage.ingest.pointcloud2 import read_pointcloud2
@@ -54,6 +54,7 @@ __all__ = [
     "IngestReport",
     "LogIngest",
     "SceneMetadata",
+    "log_data_kind",
     "open_range_log",
     "open_view_log",
 ]
@@ -197,29 +198,13 @@ class LogIngest:
     # -- topic discovery -----------------------------------------------------------------
 
     def _first_encoding(self, topic: str) -> str | None:
-        for message in self.log.messages([topic]):
-            return str(getattr(message.message, "encoding", ""))
-        return None
+        return _first_encoding(self.log, topic)
 
     def _camera_info_topic(self, image_topic: str) -> str:
-        infos = self.log.topics_of_type(_INFO)
-        namespace = posixpath.dirname(image_topic)
-        for candidate in infos:
-            if posixpath.dirname(candidate) == namespace:
-                return candidate
-        if len(infos) == 1:
-            return infos[0]
-        raise InvalidInput(
-            f"{self.log.path}: no CameraInfo topic for {image_topic} (looked for one in "
-            f"{namespace or '/'}; the log has {infos or 'none'})"
-        )
+        return _camera_info_topic(self.log, image_topic)
 
     def _has_camera_info(self, topic: str) -> bool:
-        try:
-            self._camera_info_topic(topic)
-        except InvalidInput:
-            return False
-        return True
+        return _has_camera_info(self.log, topic)
 
     def _range_topics(self, topics: Sequence[str] | None, dimension: int | None) -> list[str]:
         log, report = self.log, self.report
@@ -369,6 +354,88 @@ class LogIngest:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _first_encoding(log: LogSource, topic: str) -> str | None:
+    for message in log.messages([topic]):
+        return str(getattr(message.message, "encoding", ""))
+    return None
+
+
+def _camera_info_topic(log: LogSource, image_topic: str) -> str:
+    infos = log.topics_of_type(_INFO)
+    namespace = posixpath.dirname(image_topic)
+    for candidate in infos:
+        if posixpath.dirname(candidate) == namespace:
+            return candidate
+    if len(infos) == 1:
+        return infos[0]
+    raise InvalidInput(
+        f"{log.path}: no CameraInfo topic for {image_topic} (looked for one in "
+        f"{namespace or '/'}; the log has {infos or 'none'})"
+    )
+
+
+def _has_camera_info(log: LogSource, topic: str) -> bool:
+    try:
+        _camera_info_topic(log, topic)
+    except InvalidInput:
+        return False
+    return True
+
+
+def log_data_kind(path: str | os.PathLike[str], topics: Sequence[str] | None = None) -> str:
+    """Which bounds a log can give: ``"range"`` (LaserScan, PointCloud2, depth Image with a
+    CameraInfo) or, failing that, ``"colour"`` (colour Image / CompressedImage with a
+    CameraInfo, for multi-view). ``topics`` (if given) decide by their type alone.
+
+    Raises :class:`InvalidInput` naming every topic and why it is not usable when the
+    log (or ``topics``) holds neither kind.
+
+    >>> import tempfile, pathlib
+    >>> from scan2cage.ingest.writer import Ros2LogWriter
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "scan.mcap"
+    >>> with Ros2LogWriter(path) as log:
+    ...     log.write("/scan", "sensor_msgs/msg/LaserScan", {"ranges": [1.0]}, 0)
+    >>> log_data_kind(path)
+    'range'
+    """
+    with open_log(path) as log:
+        chosen = list(topics) if topics else list(log.channels)
+        missing = [t for t in chosen if t not in log.channels]
+        if missing:
+            raise InvalidInput(f"{log.path}: topics {missing} are not in the log; "
+                               f"it has {sorted(log.channels)}")
+        why: dict[str, str] = {}
+        found = {"range": [], "colour": []}
+        for topic in chosen:
+            kind = log.channels[topic].schema_name
+            if kind in (_LASER, _CLOUD):
+                found["range"].append(topic)
+                continue
+            if kind not in (_IMAGE, _COMPRESSED):
+                why[topic] = kind or "no schema"
+                continue
+            if not _has_camera_info(log, topic):
+                why[topic] = f"{kind} without a CameraInfo topic"
+                continue
+            encoding = _first_encoding(log, topic) if kind == _IMAGE else None
+            if encoding in DEPTH_ENCODINGS:
+                found["range"].append(topic)
+            elif kind == _COMPRESSED or encoding in COLOUR_ENCODINGS:
+                found["colour"].append(topic)
+            else:
+                why[topic] = f"Image encoding {encoding!r} is neither depth nor colour"
+    for kind in ("range", "colour"):
+        if found[kind]:
+            if topics and found["range"] and found["colour"]:
+                raise InvalidInput(f"{path}: topics {list(topics)} mix range data "
+                                   f"{found['range']} and colour images {found['colour']}")
+            return kind
+    raise InvalidInput(
+        f"{path}: no range data (LaserScan, PointCloud2, depth Image + CameraInfo) and no "
+        f"colour images (Image / CompressedImage + CameraInfo) to bound from; not usable: "
+        f"{why or 'the log has no topics'}")
 
 
 def _generic(reason: str) -> str:

@@ -1,0 +1,73 @@
+"""One entry point for the ``bounds`` command: range logs and colour-only logs alike.
+
+:func:`bounds_from_log` looks at the log's topics
+(:func:`~scan2cage.ingest.loader.log_data_kind`) and sends range data
+(LaserScan, PointCloud2, depth Image) to
+:func:`~scan2cage.perception.pipeline.compute_bounds`, and a log of colour
+images only to :func:`~scan2cage.multiview.pipeline.multiview_bounds`. Range
+data wins when a log holds both. Either way the result is the same
+:class:`~scan2cage.perception.bounds.Bounds`, with ``stats["data_kind"]``
+saying which path ran; :func:`~scan2cage.perception.pipeline.write_bounds`
+writes it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from typing import Any
+
+from scan2cage.ingest.loader import log_data_kind
+from scan2cage.perception.assumptions import SensorAssumptions
+from scan2cage.perception.bounds import Bounds
+
+__all__ = ["bounds_from_log"]
+
+
+def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = None,
+                    roi: Sequence[float] | None = None,
+                    assumptions: SensorAssumptions | None = None, *,
+                    topics: Sequence[str] | None = None, z_cut: float | None = None,
+                    max_range: float = math.inf, progress: bool = False,
+                    multiview: Any = None) -> Bounds:
+    """P⁻ and P⁺ of the object in ``roi`` from whatever the log holds.
+
+    ``roi`` and ``fixed_frame`` default to the log's ``scan2cage.scene``
+    metadata; ``topics`` restricts (and so decides) the data used.
+    ``max_range`` and ``progress`` apply to range data, ``multiview`` (a
+    :class:`~scan2cage.multiview.pipeline.MultiviewOptions`) to colour logs;
+    ``z_cut`` to both (3D). Raises :class:`~scan2cage.errors.InvalidInput`
+    when the log has neither usable range data nor colour images with a
+    CameraInfo, naming each topic and why.
+
+    >>> import tempfile, pathlib
+    >>> from scan2cage.ingest.writer import Ros2LogWriter
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "tf_only.mcap"
+    >>> with Ros2LogWriter(path) as log:
+    ...     log.write("/tf", "tf2_msgs/msg/TFMessage", {"transforms": []}, 0)
+    >>> bounds_from_log(path)
+    Traceback (most recent call last):
+    ...
+    scan2cage.errors.InvalidInput: ...: no range data (...) and no colour images (...) ...
+    """
+    kind = log_data_kind(log_path, topics)
+    if kind == "range":
+        from scan2cage.perception.pipeline import compute_bounds
+
+        bounds = compute_bounds(log_path, roi=roi, fixed_frame=fixed_frame,
+                                assumptions=assumptions, topics=topics, z_cut=z_cut,
+                                max_range=max_range, progress=progress)
+    else:
+        import dataclasses
+
+        from scan2cage.multiview.pipeline import MultiviewOptions, multiview_bounds
+
+        options = multiview or MultiviewOptions()
+        if topics:
+            options = dataclasses.replace(options, topics=tuple(topics))
+        bounds = multiview_bounds(log_path, fixed_frame=fixed_frame, roi=roi,
+                                  assumptions=assumptions, options=options, z_cut=z_cut)
+    return Bounds(dimension=bounds.dimension, roi=bounds.roi, inner=bounds.inner,
+                  outer=bounds.outer, assumptions=bounds.assumptions, points=bounds.points,
+                  stats={**bounds.stats, "data_kind": kind})
