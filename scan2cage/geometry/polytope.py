@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from scan2cage.errors import InvalidGeometry
 
@@ -42,13 +42,29 @@ def hull_inequalities(
     eq = hull.equations  # normal·x + offset <= 0, unit normals
     A, b = eq[:, :dim], -eq[:, dim]
     scale = max(float(np.ptp(points, axis=0).max()), 1e-300)
+    keep = _first_of_each(A, b, 1e-9, rel_tol * 1e3 * scale)
+    return A[keep].copy(), b[keep].copy()
+
+
+def _first_of_each(A: np.ndarray, b: np.ndarray, normal_tol: float, offset_tol: float
+                   ) -> np.ndarray:
+    """Indices kept by the greedy pass "keep row i unless an earlier kept row has the same
+    plane (normals within ``normal_tol``, offsets within ``offset_tol``, max-norm)".
+
+    A k-d tree over (normal, offset scaled to the normal tolerance) finds each kept row's
+    equals, so a hull of F facets costs O(F log F), not O(F²) (CoACD parts of a smooth
+    mesh have hulls of ~20,000 triangles).
+    """
+    keys = np.c_[A, b * (normal_tol / offset_tol)] if offset_tol > 0 else np.c_[A, b]
+    tree = cKDTree(keys)
+    removed = np.zeros(len(A), dtype=bool)
     keep: list[int] = []
     for i in range(len(A)):
-        same = (np.abs(A[i] - A[j]).max() < 1e-9 and abs(b[i] - b[j]) < rel_tol * 1e3 * scale
-                for j in keep)
-        if not any(same):
-            keep.append(i)
-    return A[keep].copy(), b[keep].copy()
+        if removed[i]:
+            continue
+        keep.append(i)
+        removed[tree.query_ball_point(keys[i], normal_tol * (1 - 1e-12), p=np.inf)] = True
+    return np.array(keep, dtype=np.int64)
 
 
 @dataclass(frozen=True)

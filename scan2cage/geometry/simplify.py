@@ -86,11 +86,17 @@ class SimplifyOptions:
     time, grows with facets). ``margin`` is the clearance both bounds keep from the
     surface (robustness against rounding); ``max_grow`` the most a P⁺ plane moves out
     to close a gap before the gap is bisected (see ``outer_pieces``).
+    A mesh of more than ``coacd_input_faces`` triangles is simplified (manifold3d, every
+    surface moved by less than ``coacd_input_tolerance``; 0 turns it off) before CoACD
+    sees it: CoACD's time grows with the mesh, and its parts only steer — both bounds
+    are proved against the real mesh.
     """
 
     threshold: float = 0.05
     max_convex_hull: int = 8
     seed: int = 0
+    coacd_input_tolerance: float = 1e-3
+    coacd_input_faces: int = 5000
     max_facets: int = 12
     detail: float = 2e-3
     margin: float = 1e-6
@@ -104,7 +110,7 @@ class SimplifyOptions:
                                f"{self.max_convex_hull}")
         if self.max_facets < 6:
             raise InvalidInput(f"max_facets must be at least 6, got {self.max_facets}")
-        for name in ("detail", "margin", "max_grow"):
+        for name in ("detail", "margin", "max_grow", "coacd_input_tolerance"):
             if not 0 <= getattr(self, name) < 0.5:
                 raise InvalidInput(f"{name} must be a fraction in [0, 0.5) of the mesh's size, "
                                    f"got {getattr(self, name)}")
@@ -115,14 +121,38 @@ class SimplifyOptions:
 def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.ndarray], float]:
     """CoACD's parts of a clean solid (their vertices) and the seconds it took.
 
-    The mesh is already manifold, so CoACD's remeshing pre-process is off.
+    The mesh is already manifold, so CoACD's remeshing pre-process is off. A large mesh is
+    simplified first (``SimplifyOptions.coacd_input_tolerance``); the parts only steer.
+
+    >>> sphere = trimesh.creation.icosphere(4)  # 5120 triangles
+    >>> opts = SimplifyOptions(coacd_input_faces=1000, coacd_input_tolerance=0.01)
+    >>> len(_coacd_input(sphere, opts)[1]) < 5120
+    True
+    >>> len(coacd_parts(sphere, SimplifyOptions(max_convex_hull=1))[0])
+    1
     """
     coacd.set_log_level("error")
     start = time.perf_counter()
-    parts = coacd.run_coacd(coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)),
+    vertices, faces = _coacd_input(mesh, opts)
+    parts = coacd.run_coacd(coacd.Mesh(vertices, faces),
                             threshold=opts.threshold, max_convex_hull=opts.max_convex_hull,
                             seed=opts.seed, preprocess_mode="off")
     return [np.asarray(v, dtype=float) for v, _ in parts], time.perf_counter() - start
+
+
+def _coacd_input(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh CoACD sees: ``mesh``, or for a large one a manifold3d simplification."""
+    vertices, faces = np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces)
+    if opts.coacd_input_tolerance <= 0 or len(faces) <= opts.coacd_input_faces:
+        return vertices, faces
+    solid = manifold3d.Manifold(manifold3d.Mesh64(
+        vert_properties=np.ascontiguousarray(vertices),
+        tri_verts=np.ascontiguousarray(faces, dtype=np.uint64)))
+    simple = solid.simplify(opts.coacd_input_tolerance * float(np.max(mesh.extents))).to_mesh()
+    if len(simple.tri_verts) < 4:
+        return vertices, faces
+    return (np.asarray(simple.vert_properties[:, :3], dtype=float),
+            np.asarray(simple.tri_verts, dtype=np.int64))
 
 
 def _working_box(mesh: trimesh.Trimesh) -> tuple[Polyhedron, float]:
@@ -310,8 +340,14 @@ def inner_pieces(
         except InvalidGeometry:
             continue
         anchors = _anchors(tris, piece, rng)
+        # the piece only shrinks: triangles beyond the bounding box of it grown (twice the
+        # clearance) do not meet it (only the cuts use this subset: if one did, the proof
+        # below, which sees every triangle, would drop the piece, never pass it)
+        grown = _grown(piece, np.full(len(piece.offsets), 2 * clearance), box, tol).vertices
+        lo, hi = grown.min(axis=0) - tol, grown.max(axis=0) + tol
+        near = np.flatnonzero(((tris.max(axis=1) >= lo) & (tris.min(axis=1) <= hi)).all(axis=1))
         while piece is not None:
-            bad = triangles_meeting(tris, piece, clearance)
+            bad = near[triangles_meeting(tris[near], piece, clearance)]
             if len(bad) == 0:
                 break
             piece = _exclude(piece, tris[bad], mesh.face_normals[bad], anchors, clearance,
