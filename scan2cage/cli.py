@@ -138,7 +138,9 @@ def _add_bounds(sub) -> None:
         "bounds",
         help="sound inner/outer bounds of the object seen in a recorded log",
         description="Read a recorded log (MCAP, ROS 1 or ROS 2: LaserScan → 2D; PointCloud2 or "
-        "depth Image with CameraInfo → 3D; poses from /tf and /tf_static) and write P⁻ "
+        "depth Image with CameraInfo → 3D; a log of colour Image/CompressedImage with "
+        "CameraInfo only → 3D by pycolmap reconstruction with the TF poses held fixed; poses "
+        "from /tf and /tf_static) and write P⁻ "
         "(certainly object) and P⁺ (not proven free) inside the region of interest: "
         "inner/outer.geojson (2D) or inner/outer.ply (3D), bounds.json (assumptions, "
         "measures, messages used and skipped) and bounds.png. Nothing is written on failure.",
@@ -162,16 +164,17 @@ def _add_bounds(sub) -> None:
 
 
 def _run_bounds(args: argparse.Namespace) -> int:
-    from scan2cage.perception.pipeline import compute_bounds, write_bounds
+    from scan2cage.bounds_any import bounds_from_log
+    from scan2cage.perception.pipeline import write_bounds
 
-    bounds = compute_bounds(args.log, roi=args.roi, fixed_frame=args.fixed_frame,
-                            assumptions=assumptions_from(args), topics=args.topics,
-                            z_cut=args.z_cut, max_range=args.max_range,
-                            progress=sys.stderr.isatty())
+    bounds = bounds_from_log(args.log, args.fixed_frame, args.roi, assumptions_from(args),
+                             topics=args.topics, z_cut=args.z_cut, max_range=args.max_range,
+                             progress=sys.stderr.isatty())
     out = write_bounds(bounds, args.output)
     ingest = bounds.stats.get("ingest", {})
     skipped = ingest.get("messages_skipped_total", 0)
-    print(f"{bounds.dimension}D bounds of {args.log} written to {out}/ "
+    kind = "multi-view " if bounds.stats.get("data_kind") == "colour" else ""
+    print(f"{bounds.dimension}D {kind}bounds of {args.log} written to {out}/ "
           f"({ingest.get('messages_used_total', '?')} messages used, {skipped} skipped)")
     for reason, count in sorted(ingest.get("skipped", {}).items()):
         print(f"  skipped {count}: {reason}")

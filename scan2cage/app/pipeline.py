@@ -121,20 +121,11 @@ def _probe(log_path: Path, settings: dict[str, Any]) -> tuple[LogFacts, dict[str
 
 
 def _bounds(log_path: Path, cfg: RunConfig, facts: LogFacts) -> Bounds:
-    if facts.kind == "colour":
-        try:
-            from scan2cage.multiview.pipeline import multiview_bounds
-        except ImportError as exc:
-            raise InvalidInput(f"{log_path}: colour-only log; multi-view bounds are unsupported "
-                               f"until scan2cage.multiview lands ({exc})") from exc
-        return multiview_bounds(log_path, fixed_frame=cfg.fixed_frame, roi=cfg.roi,
-                                assumptions=cfg.assumptions, z_cut=cfg.z_cut)
-    from scan2cage.perception.pipeline import compute_bounds
+    from scan2cage.bounds_any import bounds_from_log
 
-    return compute_bounds(log_path, roi=cfg.roi, fixed_frame=cfg.fixed_frame,
-                          assumptions=cfg.assumptions, topics=cfg.topics,
-                          z_cut=cfg.z_cut if facts.dimension == 3 else None,
-                          max_range=cfg.max_range)
+    return bounds_from_log(log_path, cfg.fixed_frame, cfg.roi, cfg.assumptions,
+                           topics=cfg.topics, max_range=cfg.max_range,
+                           z_cut=cfg.z_cut if facts.dimension == 3 else None)
 
 
 def _slice_height(bounds: Bounds, cfg: RunConfig) -> tuple[float, str]:

@@ -1,0 +1,83 @@
+"""The ``bounds`` command: a log to P⁻/P⁺ files that ``cage`` accepts as they are.
+
+Checked against the log's own ground truth (its attachment), not against the
+command's own output; bad input gives one line on stderr and no output folder.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from shapely.geometry import shape
+
+from scan2cage.cli import main
+from scan2cage.geometry.planar import read_polygon
+from scan2cage.ingest.source import open_log
+
+SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample"
+STAR = SAMPLE / "star_ring6.mcap"
+FINE = SAMPLE / "dumbbell_fine_ring12.mcap"  # precise enough for a non-empty P⁻
+
+
+def _truth_and_assumptions(path: Path):
+    with open_log(path) as log:
+        att = {a.name: a.data for a in log.attachments()}
+    doc = json.loads(att["ground_truth.geojson"])
+    gen = json.loads(att["generation.json"])["assumptions"]
+    return shape(doc.get("geometry", doc)), gen
+
+
+def test_bounds_of_a_2d_log_contain_the_truth_and_feed_cage(tmp_path, capsys):
+    truth, gen = _truth_and_assumptions(FINE)
+    out = tmp_path / "b"
+    flags = ["--range-noise", str(gen["range_noise_bound_m"] + gen["surface_tolerance_m"]),
+             "--min-thickness", str(gen["min_wall_thickness_m"]),
+             "--min-feature-radius", str(gen["min_feature_radius_m"]), "--voxel-size", "0.002"]
+    assert main(["bounds", str(FINE), "-o", str(out), *flags]) == 0
+    assert "2D bounds" in capsys.readouterr().out
+    assert {p.name for p in out.iterdir()} >= {"inner.geojson", "outer.geojson", "bounds.json",
+                                              "bounds.png"}
+    inner = read_polygon(out / "inner.geojson")
+    outer = read_polygon(out / "outer.geojson")
+    tol = gen["surface_tolerance_m"]
+    assert inner.difference(truth.buffer(tol)).area < 1e-9 * truth.area
+    assert truth.buffer(-tol).difference(outer).area < 1e-9 * truth.area
+    doc = json.loads((out / "bounds.json").read_text())
+    assert doc["assumptions"]["min_thickness"] == gen["min_wall_thickness_m"]
+    assert 0 <= doc["unknown_fraction"] <= 1
+    assert inner.area > 0.5 * truth.area
+    assert main(["cage", "--inner", str(out / "inner.geojson"), "--outer",
+                 str(out / "outer.geojson"), "--fingers", "2",
+                 "--json", str(tmp_path / "c.json")]) == 0
+    assert json.loads((tmp_path / "c.json").read_text())["schema"] == "scan2cage.cage/1"
+
+
+@pytest.mark.parametrize("case", ["missing", "not_mcap", "empty_roi"])
+def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys, case):
+    log = {"missing": tmp_path / "nope.mcap", "not_mcap": tmp_path / "junk.mcap",
+           "empty_roi": STAR}[case]
+    if case == "not_mcap":
+        log.write_bytes(b"this is not an MCAP file at all")
+    extra = ["--roi", "5,5,6,6"] if case == "empty_roi" else []
+    out = tmp_path / "out"
+    assert main(["bounds", str(log), "-o", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("scan2cage bounds: error:")
+    assert str(log.name) in err[0] or case == "empty_roi"
+    assert not out.exists()
+    assert not any(p.name.startswith(".out") for p in tmp_path.iterdir())
+
+
+def test_a_colour_only_log_goes_to_multi_view(tmp_path, capsys, monkeypatch):
+    """The command routes a colour log to the multi-view path (stubbed: it takes ~30 s)."""
+    import scan2cage.multiview.pipeline as mv
+
+    def fake(log_path, **kwargs):
+        raise mv.InvalidInput(f"{log_path}: multi-view reached")
+
+    monkeypatch.setattr(mv, "multiview_bounds", fake)
+    log = SAMPLE / "mug_colour_ring24_table.mcap"
+    assert main(["bounds", str(log), "-o", str(tmp_path / "o")]) == 2
+    assert "multi-view reached" in capsys.readouterr().err
