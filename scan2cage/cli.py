@@ -92,33 +92,25 @@ def _box(text: str) -> tuple[float, ...]:
     return values
 
 
+_ASSUMPTION_METAVARS = {"range_noise": "EPS", "min_thickness": "T", "min_feature_radius": "R",
+                        "neighbour_gap": "G", "pose_error_translation": "M",
+                        "pose_error_rotation": "RAD", "voxel_size": "V"}
+
+
 def add_assumption_flags(p: argparse.ArgumentParser) -> None:
     """The sensor/shape assumptions of the bounds (all reported in bounds.json)."""
-    from scan2cage.perception.assumptions import SensorAssumptions
+    from scan2cage.perception.assumptions import MEANINGS, SensorAssumptions
 
     d = SensorAssumptions()
     g = p.add_argument_group("assumptions the bounds rest on (metres, radians)")
-    g.add_argument("--range-noise", type=float, default=d.range_noise, metavar="EPS",
-                   help=f"bound ε on every range error (default {d.range_noise})")
-    g.add_argument("--min-thickness", type=float, default=d.min_thickness, metavar="T",
-                   help="the object is a union of balls of diameter T: walls at least T "
-                   f"thick AND convex corners rounded with radius ≥ T/2; T > 2ε (default "
-                   f"{d.min_thickness})")
-    g.add_argument("--min-feature-radius", type=float, default=d.min_feature_radius,
-                   metavar="R", help="convex parts curve with radius ≥ R, no sharp corners "
-                   f"(default {d.min_feature_radius})")
-    g.add_argument("--neighbour-gap", type=float, default=d.neighbour_gap, metavar="G",
-                   help="largest distance between neighbouring returns that still counts as "
-                   f"one surface (default {d.neighbour_gap})")
-    g.add_argument("--pose-error-translation", type=float, default=d.pose_error_translation,
-                   metavar="M", help="bound on the logged sensor position's error")
-    g.add_argument("--pose-error-rotation", type=float, default=d.pose_error_rotation,
-                   metavar="RAD", help="bound on the logged sensor orientation's error")
-    g.add_argument("--no-return-is-free", action="store_true",
-                   help="a ray without a return proves its whole range free (default: it "
-                   "carves nothing)")
-    g.add_argument("--voxel-size", type=float, default=d.voxel_size, metavar="V",
-                   help=f"3D voxel edge (default {d.voxel_size})")
+    for name, meaning in MEANINGS.items():
+        flag = "--" + name.replace("_", "-")
+        default = getattr(d, name)
+        if isinstance(default, bool):
+            g.add_argument(flag, action="store_true", help=f"{meaning} (default: off)")
+        else:
+            g.add_argument(flag, type=float, default=default, metavar=_ASSUMPTION_METAVARS[name],
+                           help=f"{meaning}; default {default}")
 
 
 def assumptions_from(args: argparse.Namespace):

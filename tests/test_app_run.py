@@ -207,3 +207,12 @@ def test_a_ceiling_that_prunes_vertices_is_a_warning(dumbbell_run, tmp_path):
     assert pruned > 0
     assert any(f"{pruned} of" in w["message"] and "ceiling" in w["message"]
                for w in capped["warnings"])
+
+
+def test_the_object_page_states_what_each_assumption_means(dumbbell_run):
+    from scan2cage.perception.assumptions import MEANINGS
+
+    _, out, _, doc = dumbbell_run
+    page = (out / "report.html").read_text()
+    for name in doc["assumptions"]:
+        assert MEANINGS[name] in page, name

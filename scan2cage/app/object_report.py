@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from scan2cage.app.htmlpage import Raw, esc, fmt, page, table
+from scan2cage.perception.assumptions import MEANINGS
 
 __all__ = ["write_object_report"]
 
@@ -132,12 +133,16 @@ def _audit(doc: dict[str, Any], files: set[str]) -> str:
     return "".join(out)
 
 
-def _sourced(title: str, records: dict[str, Any]) -> str:
+def _sourced(title: str, records: dict[str, Any], meanings: dict[str, str] | None = None) -> str:
     if not records:
         return ""
-    rows = [(k, Raw(f"<code>{esc(fmt(r['value']))}</code>"), r["source"])
+    if meanings is None:
+        rows = [(k, Raw(f"<code>{esc(fmt(r['value']))}</code>"), r["source"])
+                for k, r in records.items()]
+        return f"<h2>{esc(title)}</h2>" + table(("name", "value", "source"), rows)
+    rows = [(k, Raw(f"<code>{esc(fmt(r['value']))}</code>"), meanings.get(k, ""), r["source"])
             for k, r in records.items()]
-    return f"<h2>{esc(title)}</h2>" + table(("name", "value", "source"), rows)
+    return f"<h2>{esc(title)}</h2>" + table(("name", "value", "meaning", "source"), rows)
 
 
 def _timings(doc: dict[str, Any]) -> str:
@@ -188,7 +193,8 @@ def write_object_report(folder: str | Path, doc: dict[str, Any]) -> Path:
             + ("<h2>Observed points and bounds</h2>" + pictures if "family.png" in files or
                "bounds/bounds.png" in files else "")
             + _cage(doc, files) + _audit(doc, files)
-            + _sourced("Assumptions the bounds rest on", doc.get("assumptions") or {})
+            + _sourced("Assumptions the bounds rest on", doc.get("assumptions") or {},
+                       MEANINGS)
             + _sourced("Parameters", doc.get("parameters") or {})
             + _timings(doc) + _warnings(doc) + _files(files))
     path = folder / "report.html"

@@ -26,7 +26,20 @@ import numpy as np
 
 from scan2cage.errors import InvalidInput
 
-__all__ = ["NUMERIC_MARGIN", "SensorAssumptions", "ray_noise"]
+__all__ = ["MEANINGS", "NUMERIC_MARGIN", "SensorAssumptions", "ray_noise"]
+
+#: What each assumption states, in one line (the reports print it beside the value).
+MEANINGS: dict[str, str] = {
+    "range_noise": "every range error is at most ε (m)",
+    "min_thickness": "the object is a union of balls of diameter t: walls ≥ t thick and convex "
+                     "corners rounded with radius ≥ t/2 (m)",
+    "min_feature_radius": "convex parts curve with radius ≥ ρ; no sharp convex corner (m)",
+    "neighbour_gap": "neighbouring returns farther apart than this are not one surface (m)",
+    "pose_error_translation": "the logged sensor position is within this of the true one (m)",
+    "pose_error_rotation": "the logged sensor orientation is within this of the true one (rad)",
+    "no_return_is_free": "a ray without a return proves its whole range free",
+    "voxel_size": "grid cell of the carving; P⁻ rounded inwards, P⁺ outwards (m)",
+}
 
 #: Extra safety distance (metres) every construction gives away so that float
 #: rounding in geometry kernels can only err on the safe side.
