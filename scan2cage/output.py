@@ -16,7 +16,8 @@ from scan2cage.cage.cagemap import CageMap, CagingSet
 from scan2cage.cage.dispersion import Dispersion
 from scan2cage.errors import InvalidInput
 
-__all__ = ["CAGE_SCHEMA", "cage_json", "json_writer", "load_cagemap", "save_cagemap", "write_files"]
+__all__ = ["CAGE_SCHEMA", "cage_json", "json_default", "json_writer", "load_cagemap",
+           "save_cagemap", "write_files"]
 
 CAGE_SCHEMA = "scan2cage.cage/1"
 MAP_SCHEMA = "scan2cage.cagemap/1"
@@ -47,6 +48,21 @@ def json_writer(obj: Any) -> Callable[[Path], None]:
     def write(path: Path) -> None:
         path.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
     return write
+
+
+def json_default(obj: Any) -> Any:
+    """``json.dumps(default=...)`` for numpy scalars and arrays, paths and bytes (by size)."""
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, bytes):
+        return f"<{len(obj)} bytes>"
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
 
 
 def _finite(x: float) -> float | None:

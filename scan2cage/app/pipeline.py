@@ -46,7 +46,7 @@ from scan2cage.errors import InvalidInput, Scan2CageError
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
 from scan2cage.ingest.loader import open_range_log, open_view_log
-from scan2cage.output import cage_json, save_cagemap
+from scan2cage.output import cage_json, json_default, save_cagemap
 from scan2cage.perception.bounds import Bounds
 
 __all__ = ["RESULT_SCHEMA", "STAGES", "commit_dir", "run_object"]
@@ -468,7 +468,7 @@ def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
         doc["run_time_s"] = time.perf_counter() - t0
         run.stage("report", lambda: write_object_report(tmp, doc))
         (tmp / "result.json").write_text(json.dumps(_finite(doc), indent=1,
-                                                    default=_json_default) + "\n")
+                                                    default=json_default) + "\n")
         commit_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -489,15 +489,3 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, bytes):
-        return f"<{len(obj)} bytes>"
-    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")

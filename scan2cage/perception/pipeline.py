@@ -18,13 +18,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, box
 
 from scan2cage.errors import InvalidInput
 from scan2cage.geometry.planar import polygon_to_geojson
 from scan2cage.ingest.loader import open_range_log
+from scan2cage.output import json_default
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.bounds import Bounds, validate_roi
 from scan2cage.perception.figure import plot_bounds
@@ -109,18 +109,6 @@ def bound_shapes(bounds: Bounds) -> tuple[Any, Any]:
     return bounds.inner.mesh(), bounds.outer.mesh()
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, bytes):
-        return f"<{len(obj)} bytes>"
-    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
-
-
 def _geojson(geom: Any, bound: str) -> dict[str, Any]:
     polys = [p for p in shapely.get_parts(geom) if p.geom_type == "Polygon" and not p.is_empty]
     out = polygon_to_geojson(MultiPolygon(polys))
@@ -165,7 +153,7 @@ def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str]) -> Path:
             "files": files, "assumptions": bounds.assumptions.to_dict(),
             "exported": measures, **bounds.stats,
         }
-        (tmp / "bounds.json").write_text(json.dumps(doc, indent=2, default=_json_default))
+        (tmp / "bounds.json").write_text(json.dumps(doc, indent=2, default=json_default))
         plot_bounds(bounds, tmp / "bounds.png")
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
