@@ -100,21 +100,32 @@ def _cheap_bounds(elems, n_cells, W, Dcc, Dfc):
     return out
 
 
-def _distance_tables(table: PolytopeTable, atol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Certified lower bounds of squared distances cell–cell and facet–cell."""
+def _distance_tables(table: PolytopeTable, atol: float, exact_facets: bool = True
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Certified lower bounds of squared distances cell–cell and facet–cell.
+
+    Without ``exact_facets`` a facet's distance to a cell is bounded by its two cells'
+    (the facet lies in both), no QP solved: for φ = 2 the m × n facet–cell QPs would
+    cost as much as solving every edge of the roadmap.
+    """
     n, m = table.n_cells, table.n_polytopes - table.n_cells
     tab = table_arrays(table)
     iu = np.triu_indices(n, 1)
     pairs = np.stack(iu, axis=1).astype(np.int64)
     fc = np.stack(np.meshgrid(np.arange(n, n + m), np.arange(n), indexing="ij"),
                   axis=-1).reshape(-1, 2).astype(np.int64)
+    if not exact_facets:
+        fc = fc[:0]
     elems = np.concatenate([pairs, fc])
     lb, ub = np.empty(len(elems)), np.empty(len(elems))
     pairwise_batch(elems, tab, atol, 1e-10, lb, ub, np.empty((len(elems), 2, table.dimension)))
     Dcc = np.zeros((n, n))
     Dcc[iu] = lb[: len(pairs)]
     Dcc = Dcc + Dcc.T
-    Dfc = lb[len(pairs):].reshape(m, n) if m else np.zeros((0, n))
+    if not exact_facets:
+        Dfc = np.maximum(Dcc[table.facet_cells[:, 0]], Dcc[table.facet_cells[:, 1]])
+    else:
+        Dfc = lb[len(pairs):].reshape(m, n) if m else np.zeros((0, n))
     return Dcc, np.ascontiguousarray(Dfc)
 
 
@@ -187,7 +198,7 @@ def solve(
     fast = dispersion.is_pairwise and options.method != "osqp"
     symmetric = dispersion.symmetric
     W = np.ascontiguousarray(dispersion.weights)
-    Dcc, Dfc = _distance_tables(table, 1e-13 * scale * scale)
+    Dcc, Dfc = _distance_tables(table, 1e-13 * scale * scale, exact_facets=phi >= 3)
     timings["bounds_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -265,7 +276,8 @@ def solve(
         "vertices_settled": int(c[0]),
         "caging_vertex_candidates": len(candidates),
         "caging_vertices": len(caging_ids),
-        "qp_solved": elements.count + len(Dcc) * (len(Dcc) - 1) // 2 + Dfc.size,
+        "qp_solved": elements.count + len(Dcc) * (len(Dcc) - 1) // 2
+        + (Dfc.size if phi >= 3 else 0),
         "qp_unsolved_fell_back": 0 if fast else elements.osqp.unsolved,
         "method": "fast" if fast else "osqp",
         "symmetric_vertices": symmetric,
