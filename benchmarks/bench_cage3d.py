@@ -5,7 +5,7 @@ Families:
 * ``hand-built``: a dumbbell of triangular prisms (heads of circumradius 0.23
   around a bar of 0.2; exact shape, 3 pieces) — caged by three fingers;
 * ``dumbbell``, ``l_bracket``, ``mug``, ``torus``: the synthetic objects
-  (``scan2cage.synthetic.objects3d``, watertight meshes of 30–60 k
+  (``scan2cage.synthetic.objects3d``, watertight meshes of 40–130 k
   triangles) through ``family_from_meshes`` with CoACD ``max_convex_hull=8``;
   the shape is known exactly, so P⁻ and P⁺ bracket it from inside and out.
 
