@@ -61,6 +61,7 @@ def _add_cage(sub) -> None:
                    "as a fraction of its size (any positive value gives the same answer)")
     p.add_argument("--rel-tol", type=_positive_float, default=1e-9, help="decisions d < d* are "
                    "taken as d < d* − rel_tol·scale² (default 1e-9)")
+    add_mesh_flags(p, defaults=True)
     p.add_argument("--json", type=Path, help="write the result as JSON (schema scan2cage.cage/1)")
     p.add_argument("--plot", type=Path, help="write a PNG of the caging sets' representatives")
     p.add_argument("--save", type=Path, help="write a cage map (.npz) that answers queries")
@@ -95,6 +96,28 @@ def _box(text: str) -> tuple[float, ...]:
 _ASSUMPTION_METAVARS = {"range_noise": "EPS", "min_thickness": "T", "min_feature_radius": "R",
                         "neighbour_gap": "G", "pose_error_translation": "M",
                         "pose_error_rotation": "RAD", "voxel_size": "V"}
+
+
+def add_mesh_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
+    """CoACD simplification of 3D bounds (meshes) into convex pieces: the speed/tightness knobs.
+
+    ``defaults`` False leaves unset flags None (run/batch resolve them with their sources).
+    """
+    from scan2cage.geometry.simplify import SimplifyOptions
+
+    d = SimplifyOptions()
+    g = p.add_argument_group("3D meshes: convex pieces (P⁻ only shrinks, P⁺ only grows)")
+    g.add_argument("--coacd-threshold", type=_positive_float,
+                   default=d.threshold if defaults else None, metavar="C",
+                   help=f"CoACD concavity threshold in (0, 1]: smaller = more, tighter pieces "
+                   f"(default {d.threshold})")
+    g.add_argument("--max-convex-hull", type=_positive_int,
+                   default=d.max_convex_hull if defaults else None, metavar="N",
+                   help=f"most convex pieces per bound (default {d.max_convex_hull})")
+    g.add_argument("--max-facets", type=_positive_int,
+                   default=d.max_facets if defaults else None, metavar="F",
+                   help=f"most facets per piece: fewer = fewer cells, looser bounds (default "
+                   f"{d.max_facets})")
 
 
 def add_assumption_flags(p: argparse.ArgumentParser) -> None:
@@ -180,19 +203,28 @@ def _run_cage(args: argparse.Namespace) -> int:
     from scan2cage.cage.solver import SolverOptions
     from scan2cage.output import cage_json, json_writer, save_cagemap, write_files
 
-    family = load_family(args.inner, args.outer)
+    family = load_family(args.inner, args.outer, threshold=args.coacd_threshold,
+                         max_convex_hull=args.max_convex_hull, max_facets=args.max_facets)
     result = cage(family, args.fingers, args.dispersion, args.ceiling,
                   SolverOptions(rel_tol=args.rel_tol), margin=args.margin)
     inputs = {"inner": str(args.inner), "outer": str(args.outer or args.inner)}
     writers = {}
     if args.json:
-        writers[args.json] = json_writer(cage_json(result, inputs))
+        doc = cage_json(result, inputs)
+        doc["family"] = {"inner_pieces": len(family.inner), "outer_pieces": len(family.outer),
+                         **family.notes}
+        writers[args.json] = json_writer(doc)
     if args.save:
         writers[args.save] = lambda path: save_cagemap(result, path)
     if args.plot:
         writers[args.plot] = lambda path: _plot(path, family, result, args)
     write_files(writers)
     _summary(result)
+    if "inner" in family.notes and "outer" in family.notes:  # a simplified mesh family
+        lost, gained = family.notes["inner"], family.notes["outer"]
+        print(f"simplified into {lost['pieces']} P⁻ / {gained['pieces']} P⁺ convex pieces: "
+              f"P⁻ gave up {100 * lost['fraction_lost']:.1f} % of its volume, P⁺ gained "
+              f"{100 * gained['fraction_gained']:.1f} %")
     return 0
 
 
@@ -297,6 +329,7 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
                    "height (default: a synthetic log's declared table height)")
     g.add_argument("--max-range", type=float, help="reach of PointCloud2 sensors (default: "
                    "unlimited)")
+    add_mesh_flags(p, defaults=False)
     add_assumption_flags(p)
     p.set_defaults(**{name: None for name in (*RUN_DEFAULTS, *ASSUMPTION_NAMES)})
 

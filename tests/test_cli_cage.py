@@ -109,3 +109,24 @@ def test_query_errors(tmp_path, capsys):
     assert "needs 2 finite points" in capsys.readouterr().err
     assert main(["query", str(inner), "--formation", "1,2 3,4"]) == 2
     assert "not a scan2cage cage map" in capsys.readouterr().err
+
+
+def test_a_mesh_family_cages_in_3d_with_the_simplification_flags(tmp_path):
+    """Meshes go through CoACD with the flags' limits; 2 fingers never cage a 3D dumbbell."""
+    import trimesh
+
+    parts = [trimesh.creation.box((0.4, 0.4, 0.4)).apply_translation((x, 0, 0))
+             for x in (-0.5, 0.5)]
+    parts.append(trimesh.creation.box((0.8, 0.1, 0.1)))
+    mesh = trimesh.boolean.union(parts, engine="manifold")
+    mesh.export(tmp_path / "dumbbell.ply")
+    out = tmp_path / "c.json"
+    assert main(["cage", "--inner", str(tmp_path / "dumbbell.ply"), "--fingers", "2",
+                 "--max-convex-hull", "3", "--max-facets", "8", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["dimension"] == 3 and doc["caging_sets"] == []
+    assert doc["stats"]["cells"] > 0 and doc["stats"]["vertices"] > 0
+    family = doc["family"]
+    assert family["inner_pieces"] <= 3 and family["outer_pieces"] <= 3
+    assert family["options"]["max_facets"] == 8
+    assert 0 <= family["inner"]["fraction_lost"] < 1 and family["outer"]["fraction_gained"] >= 0

@@ -59,6 +59,9 @@ RUN_DEFAULTS: dict[str, Any] = {
     "max_range": math.inf,
     "audit": True,
     "audit_samples": 6,  # sampled formations per caging set, besides the representative
+    "coacd_threshold": 0.05,  # 3D caging: CoACD concavity threshold (SimplifyOptions)
+    "max_convex_hull": 8,  # 3D caging: most convex pieces per bound
+    "max_facets": 12,  # 3D caging: most facets per piece
 }
 ASSUMPTION_NAMES = tuple(f.name for f in dataclasses.fields(SensorAssumptions))
 _CHOICES = {"dispersion": ("pairwise", "ring"), "space": ("auto", "3d", "plane")}
@@ -150,8 +153,16 @@ class RunConfig:
     max_range: float
     audit: bool
     audit_samples: int
+    coacd_threshold: float
+    max_convex_hull: int
+    max_facets: int
     assumptions: SensorAssumptions
     sources: dict[str, str] = field(default_factory=dict)
+
+    def mesh_options(self) -> dict[str, Any]:
+        """The SimplifyOptions of the 3D path (CoACD pieces of the bounds' meshes)."""
+        return {"threshold": self.coacd_threshold, "max_convex_hull": self.max_convex_hull,
+                "max_facets": self.max_facets}
 
     def parameters(self) -> dict[str, Any]:
         """{name: {"value", "source"}} for every run parameter (JSON-ready)."""
@@ -197,6 +208,11 @@ def _check(name: str, value: Any) -> Any:
     if name in ("slice_thickness", "simplify_tolerance") and value is not None and not (
             isinstance(value, int | float) and value >= 0 and math.isfinite(value)):
         raise InvalidInput(f"{name} must be a number >= 0, got {value!r}")
+    if name == "coacd_threshold" and not (isinstance(value, int | float) and 0 < value <= 1):
+        raise InvalidInput(f"coacd_threshold must be in (0, 1], got {value!r}")
+    if name in ("max_convex_hull", "max_facets") and (not isinstance(value, int)
+                                                      or isinstance(value, bool) or value < 1):
+        raise InvalidInput(f"{name} must be a positive integer, got {value!r}")
     if name == "audit_samples" and (not isinstance(value, int) or value < 0):
         raise InvalidInput(f"audit_samples must be an integer >= 0, got {value!r}")
     if name in ("roi", "topics") and value is not None:

@@ -380,7 +380,7 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run) -> bool:
     def simplify() -> ShapeFamily:
         if not bounds.inner.mask.any():
             raise InvalidInput("P⁻ is empty in 3D")
-        return load_family(folder / "inner.ply", folder / "outer.ply")
+        return load_family(folder / "inner.ply", folder / "outer.ply", **cfg.mesh_options())
 
     try:
         family = run.stage("simplify", simplify)
