@@ -1,11 +1,19 @@
 """Convert a CARMEN log (FLASER lines, e.g. the Intel Research Lab data) to a ROS 2 MCAP.
 
 Each ``FLASER n r1..rn x y theta odom_x odom_y odom_theta timestamp host
-logger_timestamp`` line becomes a ``sensor_msgs/LaserScan`` on ``/scan``
-(beams from -90° at 180°/n apart, the SICK layout) and a ``/tf`` transform
-map → base_link from the (corrected) pose x y theta; base_link → laser is a
-static identity (CARMEN's front-laser offset is folded into the pose).
-Readings of 81.83 m or more mean no return and are written as +inf (REP 117).
+logger_timestamp`` line becomes a ``sensor_msgs/LaserScan`` on ``/scan`` and a
+``/tf`` transform map → base_link from the (corrected) pose x y theta;
+base_link → laser is a static identity (CARMEN's front-laser offset is folded
+into the pose). Readings of 81.83 m or more mean no return and are written as
++inf (REP 117).
+
+Beam angles follow CARMEN's own reader of these old-style lines (``readlog.c``:
+``start_angle = -M_PI / 2``, ``carmen_laser_guess_angle_increment``): beam i
+points at -90° + i·Δ, counter-clockwise, with Δ = 1° for 180 or 181 beams,
+0.5° for 360 or 361, 0.25° for 400 or 401, else 180°/(n − 1). For the Intel
+log (180 beams: -90° … +89°) the scans themselves confirm it: across all 910
+scans, returns that fall inside another scan's free space are fewest for
+exactly this layout (``tests/test_bounds_realdata_carmen.py``).
 
 Usage: ``python datasets/convert_carmen.py intel-corrected.log.gz intel.mcap``
 """
@@ -22,9 +30,21 @@ from pathlib import Path
 from scan2cage.errors import InvalidInput
 from scan2cage.ingest.writer import Ros2LogWriter
 
-__all__ = ["NO_RETURN_M", "convert", "main", "read_flaser"]
+__all__ = ["NO_RETURN_M", "beam_increment", "convert", "main", "read_flaser"]
 
 NO_RETURN_M = 81.83
+_SICK_INCREMENTS_DEG = {180: 1.0, 181: 1.0, 360: 0.5, 361: 0.5, 400: 0.25, 401: 0.25}
+
+
+def beam_increment(n: int) -> float:
+    """Angle (radians) between neighbouring beams of an ``n``-beam FLASER line, as CARMEN has it.
+
+    >>> [round(math.degrees(beam_increment(n)), 4) for n in (180, 181, 361, 91)]
+    [1.0, 1.0, 0.5, 2.0]
+    """
+    if n < 2:
+        raise InvalidInput(f"a FLASER line needs at least 2 beams, found {n}")
+    return math.radians(_SICK_INCREMENTS_DEG.get(n, 180.0 / (n - 1)))
 
 
 def read_flaser(src: str | os.PathLike[str]) -> Iterator[tuple[list[float], float, float,
@@ -66,7 +86,7 @@ def convert(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:
                 "transform": {"translation": {"x": x, "y": y, "z": 0.0},
                               "rotation": {"z": math.sin(theta / 2), "w": math.cos(theta / 2)}},
             }]}, stamp)
-            increment = math.pi / len(ranges)
+            increment = beam_increment(len(ranges))
             log.write("/scan", "sensor_msgs/msg/LaserScan", {
                 "header": _header(stamp, "laser"),
                 "angle_min": -math.pi / 2,

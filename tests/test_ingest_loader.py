@@ -171,8 +171,9 @@ def test_carmen_conversion_ingests_all_910_scans(tmp_path):
         ranges = np.array([float(w) for w in words[2:182]])
         scan = scans[i]
         assert scan.origin == pytest.approx([x, y], abs=1e-9)
-        assert np.arctan2(scan.directions[0, 1], scan.directions[0, 0]) == \
-            pytest.approx(np.angle(np.exp(1j * (theta - np.pi / 2))), abs=1e-6)
+        # CARMEN's layout of 180 beams: -90° … +89° at 1°, counter-clockwise (float32 fields)
+        beam = theta + np.radians(-90.0 + np.arange(180))
+        assert np.allclose(scan.directions, np.stack([np.cos(beam), np.sin(beam)], 1), atol=1e-6)
         no_return = ranges >= 81.83
         assert np.array_equal(np.isnan(scan.ranges), no_return)
         assert np.allclose(scan.ranges[~no_return], ranges[~no_return], rtol=1e-6)
