@@ -90,3 +90,15 @@ def test_fingerprint_changes_with_bytes_and_values_but_not_with_where_a_value_ca
     assert fingerprint(log, settings_from({"fingers": 4}))["digest"] != base["digest"]
     log.write_bytes(b"two")
     assert fingerprint(log, settings_from({"fingers": 3}))["digest"] != base["digest"]
+
+
+def test_a_colour_log_uses_each_points_own_noise_unless_told_otherwise():
+    """Multi-view points carry their own ε; a global default of 5 mm would both loosen the
+    bounds and reject thin-walled objects (t must exceed 2ε)."""
+    gen = {"assumptions": {"min_wall_thickness_m": 0.01, "min_feature_radius_m": 0.005}}
+    cfg = resolve_config(settings_from({}), LogFacts(3, "colour", gen))
+    assert cfg.assumptions.range_noise == 0.0
+    assert "own" in cfg.sources["assumptions.range_noise"]
+    told = resolve_config(settings_from({"range_noise": 0.001}), LogFacts(3, "colour", gen))
+    assert told.assumptions.range_noise == 0.001
+    assert told.sources["assumptions.range_noise"] == "flag"

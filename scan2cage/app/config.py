@@ -246,6 +246,10 @@ def resolve_config(settings: dict[str, Any], facts: LogFacts) -> RunConfig:
             kwargs[name], sources[key] = declared[name]
         else:
             kwargs[name], sources[key] = getattr(defaults, name), "default"
+    if facts.kind == "colour" and "range_noise" not in chosen and "range_noise" not in declared:
+        kwargs["range_noise"] = 0.0
+        sources["assumptions.range_noise"] = ("derived (colour log: every point carries its own "
+                                              "ε from reprojection error, depth and baseline)")
     if facts.dimension == 2 and "voxel_size" not in chosen:
         cell = min(defaults.voxel_size, _PLANAR_CELL_PER_RHO * kwargs["min_feature_radius"])
         if cell != kwargs["voxel_size"]:

@@ -35,7 +35,6 @@ from dataclasses import asdict, dataclass
 from importlib.metadata import version
 from pathlib import Path
 
-import coacd
 import manifold3d
 import numpy as np
 import trimesh
@@ -118,6 +117,19 @@ class SimplifyOptions:
             raise InvalidInput("margin must be positive (it absorbs rounding)")
 
 
+def _import_coacd():
+    """coacd, imported only when needed and always after pycolmap.
+
+    Loaded first, coacd makes every later pycolmap image read crash the process (SIGSEGV in
+    libstdc++'s codecvt, pycolmap 4.2 + coacd 1.0.14); pycolmap loaded first is fine. A
+    batch worker may run a 3D (CoACD) log and then a colour (pycolmap) log.
+    """
+    import pycolmap  # noqa: F401, I001  (first: load order, see above)
+    import coacd
+
+    return coacd
+
+
 def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.ndarray], float]:
     """CoACD's parts of a clean solid (their vertices) and the seconds it took.
 
@@ -131,6 +143,7 @@ def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.n
     >>> len(coacd_parts(sphere, SimplifyOptions(max_convex_hull=1))[0])
     1
     """
+    coacd = _import_coacd()
     coacd.set_log_level("error")
     start = time.perf_counter()
     vertices, faces = _coacd_input(mesh, opts)
