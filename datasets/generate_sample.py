@@ -98,6 +98,16 @@ def _samples() -> list[Sample]:
                "ring: dense and precise enough for P⁻ to close around the neck",
                _planar("dumbbell", _ring(0.3, 12), (0.30, 0.10, 0.4), 12, "ring(12, r=0.3 m)",
                        noise=FINE_NOISE_2D, lidar=FINE_LIDAR)),
+        Sample("key_fine_ring12.mcap",
+               "2D key with a ring hole, fine LaserScan (0.1°, noise ≤ 0.6 mm) from 12 poses on a "
+               "0.3 m ring: P⁻ closes around the hole, which caging fills",
+               _planar("key", _ring(0.3, 12), (0.30, 0.10, 0.4), 1, "ring(12, r=0.3 m)",
+                       noise=FINE_NOISE_2D, lidar=FINE_LIDAR)),
+        Sample("star_fine_ring12.mcap",
+               "2D five-point star, fine LaserScan (0.1°, noise ≤ 0.6 mm) from 12 poses on a "
+               "0.3 m ring",
+               _planar("star", _ring(0.3, 12), (0.30, 0.10, 0.4), 14, "ring(12, r=0.3 m)",
+                       noise=FINE_NOISE_2D, lidar=FINE_LIDAR)),
         Sample("u_shape_ring12.mcap", "2D U shape, LaserScan from 12 poses on a 0.45 m ring",
                _planar("u_shape", _ring(0.45, 12, start_deg=15), (0.0, 0.0, 0.3), 2,
                        "ring(12, r=0.45 m)")),

@@ -86,3 +86,25 @@ def test_claims_at_the_exact_value_pass_via_the_exact_truth(tolerance):
         assert checked.caging_sets[0].max_dispersion < exact.caging_sets[0].max_dispersion
     else:
         assert audit.rechecked_exact == 0
+
+
+def test_a_family_that_fills_the_objects_hole_is_sound_only_as_the_solver_sees_it():
+    """Caging fills holes (a finger in a hole never gets there), so a family's P⁻ may cover
+    a hole of the object: the audit compares such a pair with the holes filled, and the
+    bounds as carved exactly. A P⁻ bridging into real free space still fails either way."""
+    ring = box(0, 0, 1, 1).difference(box(0.3, 0.3, 0.7, 0.7))
+    covers_hole = box(0.05, 0.05, 0.95, 0.95)
+    kwargs = {"samples": 0}
+    none = cage(family_from_polygons(box(0, 0, 1, 1)), 2)  # no caging set: bounds only
+    exact, _ = audit_planar(none, ring, _solve, bounds={"family": (covers_hole, ring)},
+                            **kwargs)
+    assert not exact.passed
+    assert exact.containment["family"]["inner_outside_truth_m2"] == pytest.approx(0.16)
+    filled, _ = audit_planar(none, ring, _solve, bounds={"family": (covers_hole, ring)},
+                             filled=("family",), **kwargs)
+    assert filled.passed and filled.containment["family"]["inner_outside_truth_m2"] == 0
+    bridging = box(0.05, 0.05, 1.2, 0.95)  # sticks out of the ring's outside
+    leak, _ = audit_planar(none, ring, _solve, bounds={"family": (bridging, ring)},
+                           filled=("family",), **kwargs)
+    assert not leak.passed
+    assert leak.containment["family"]["inner_outside_truth_m2"] == pytest.approx(0.18)

@@ -32,7 +32,7 @@ failure there counts. The yield is measured on T's caging sets.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -42,6 +42,7 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.app.simplify_planar import shrink
 from scan2cage.cage.cagemap import CageMap
+from scan2cage.geometry.planar import fill_holes
 
 __all__ = ["AuditResult", "audit_planar", "failure_summary"]
 
@@ -96,8 +97,9 @@ def _samples(cm: CageMap, set_id: int, rep: np.ndarray, margin: float, count: in
 def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
                  solve: Callable[[BaseGeometry], CageMap], *,
                  bounds: dict[str, tuple[BaseGeometry, BaseGeometry]] | None = None,
-                 surface_tolerance: float = 0.0, truth_tolerance: float = 0.0,
-                 samples: int = 6, seed: int = 0) -> tuple[AuditResult, CageMap]:
+                 filled: Collection[str] = (), surface_tolerance: float = 0.0,
+                 truth_tolerance: float = 0.0, samples: int = 6, seed: int = 0
+                 ) -> tuple[AuditResult, CageMap]:
     """Check ``family_map``'s caging claims against the true shape ``truth``.
 
     Returns the result and the cage map of the shape checked against (T, module
@@ -105,7 +107,9 @@ def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
     dispersion; ``family_map`` None stands for a family without caging sets (an
     empty P⁻). ``truth_tolerance`` is T's simplification tolerance (0: T = P).
     ``bounds`` names (P⁻, P⁺) pairs to check contain the truth (e.g. the bounds as
-    carved and the simplified family); the truth may stick out of P⁻ or into P⁺'s
+    carved and the simplified family); pairs named in ``filled`` are compared with every
+    hole filled, as the caging problem sees them (a finger in a hole never gets there, so a
+    family's P⁻ may cover the object's holes); the truth may stick out of P⁻ or into P⁺'s
     outside by ``surface_tolerance`` (the ground-truth polygon's distance from the
     ideal shape the bounds assume) times its perimeter.
     """
@@ -140,9 +144,12 @@ def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
                                  "claimed_max_dispersion": claimed,
                                  "true_max_dispersion": q.max_dispersion,
                                  "true_caging": q.caging, "fingers_clear_of_truth": clear})
-    containment = {name: {"inner_outside_truth_m2": float(lo.difference(truth).area),
-                          "truth_outside_outer_m2": float(truth.difference(hi).area)}
-                   for name, (lo, hi) in (bounds or {}).items()}
+    containment = {}
+    for name, (lo, hi) in (bounds or {}).items():
+        shapes = (lo, truth, hi) if name not in filled else map(fill_holes, (lo, truth, hi))
+        lo, true_shape, hi = shapes
+        containment[name] = {"inner_outside_truth_m2": float(lo.difference(true_shape).area),
+                             "truth_outside_outer_m2": float(true_shape.difference(hi).area)}
     allowed = surface_tolerance * float(truth.length) + 1e-12 * float(truth.area)
     contained = all(v <= allowed for c in containment.values() for v in c.values())
     result = AuditResult(

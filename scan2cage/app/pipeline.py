@@ -274,6 +274,7 @@ def _audit_stage(pf: _PlanarFamily, truth: BaseGeometry, family_map: CageMap | N
     audit, true_map = run.stage("audit", lambda: audit_planar(
         family_map, truth, solve,
         bounds={"carved": (pf.raw_inner, pf.raw_outer), "simplified": (pf.inner, pf.outer)},
+        filled=("simplified",),
         surface_tolerance=float(declared.get("surface_tolerance_m", 0.0)),
         truth_tolerance=_AUDIT_TRUTH_TOLERANCE * max(hi_x - lo_x, hi_y - lo_y),
         samples=cfg.audit_samples))
