@@ -103,6 +103,7 @@ def test_a_family_that_fills_the_objects_hole_is_sound_only_as_the_solver_sees_i
     filled, _ = audit_planar(none, ring, _solve, bounds={"family": (covers_hole, ring)},
                              filled=("family",), **kwargs)
     assert filled.passed and filled.containment["family"]["inner_outside_truth_m2"] == 0
+    assert filled.holes_filled == ("family",) and exact.holes_filled == ()
     bridging = box(0.05, 0.05, 1.2, 0.95)  # sticks out of the ring's outside
     leak, _ = audit_planar(none, ring, _solve, bounds={"family": (bridging, ring)},
                            filled=("family",), **kwargs)

@@ -68,6 +68,7 @@ class AuditResult:
     containment: dict[str, dict[str, float]]  # per bound pair: P⁻ outside P, P outside P⁺
     bounds_tolerance_m2: float
     bounds_contain_truth: bool
+    holes_filled: tuple[str, ...] = ()  # bound pairs compared with every hole filled
     true_stats: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -159,6 +160,7 @@ def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
         truth_tolerance_m=float(truth_tolerance) if proxy is not truth else 0.0,
         rechecked_exact=rechecked,
         containment=containment, bounds_tolerance_m2=allowed, bounds_contain_truth=contained,
+        holes_filled=tuple(name for name in containment if name in filled),
         true_stats={"cells": proxy_map.stats.get("cells"),
                     "total_s": proxy_map.stats.get("total_s"),
                     "caging_sets": [cs.to_dict() for cs in proxy_map.caging_sets],

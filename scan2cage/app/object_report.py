@@ -103,10 +103,12 @@ def _audit(doc: dict[str, Any], files: set[str]) -> str:
     verdict = "passed" if a["passed"] else "FAILED"
     cls = "ok" if a["passed"] else "failed"
     kept = ", ".join(f"set {k}: {fmt(v)}" for k, v in a["margin_kept"].items()) or "–"
+    filled_note = " (holes filled, as caging sees them)"
     rows = [("verdict", Raw(f'<span class="{cls}">{verdict}</span>')),
             ("formations checked (representatives + samples)", a["formations_checked"]),
             ("formations breaking a claim", len(a["failures"])),
-            *((f"{name} bounds: P⁻ area outside the truth / truth area outside P⁺ (m²)",
+            *((f"{name} bounds{filled_note if name in a.get('holes_filled', ()) else ''}: "
+               "P⁻ area outside the truth / truth area outside P⁺ (m²)",
                f"{fmt(c['inner_outside_truth_m2'])} / {fmt(c['truth_outside_outer_m2'])}")
               for name, c in a["containment"].items()),
             ("allowed (surface tolerance × perimeter, m²)", a["bounds_tolerance_m2"]),
