@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -16,7 +17,7 @@ from scan2cage.cage.cagemap import CageMap, CagingSet
 from scan2cage.cage.dispersion import Dispersion
 from scan2cage.errors import InvalidInput
 
-__all__ = ["CAGE_SCHEMA", "cage_json", "json_default", "json_writer", "load_cagemap",
+__all__ = ["CAGE_SCHEMA", "cage_json", "commit_dir", "json_default", "json_writer", "load_cagemap",
            "save_cagemap", "write_files"]
 
 CAGE_SCHEMA = "scan2cage.cage/1"
@@ -48,6 +49,17 @@ def json_writer(obj: Any) -> Callable[[Path], None]:
     def write(path: Path) -> None:
         path.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
     return write
+
+
+def commit_dir(tmp: Path, out: Path) -> None:
+    """Move the finished folder ``tmp`` to ``out``, replacing an older one only at the end."""
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / out.name)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
 
 
 def json_default(obj: Any) -> Any:

@@ -138,7 +138,8 @@ def _crash_row(log: Path, root: Path, name: str, settings: dict[str, Any],
                exc: BaseException) -> dict[str, Any]:
     """A failure result for an object whose worker died (nothing of it was written)."""
     from scan2cage.app.object_report import write_object_report
-    from scan2cage.app.pipeline import RESULT_SCHEMA, commit_dir
+    from scan2cage.app.pipeline import RESULT_SCHEMA
+    from scan2cage.output import commit_dir
 
     doc = {"schema": RESULT_SCHEMA, "object": name, "log": str(log), "status": "failed",
            "fingerprint": fingerprint(log, settings), "settings": settings,

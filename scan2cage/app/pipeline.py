@@ -46,10 +46,10 @@ from scan2cage.errors import InvalidInput, Scan2CageError
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
 from scan2cage.ingest.loader import open_range_log, open_view_log
-from scan2cage.output import cage_json, json_default, save_cagemap
+from scan2cage.output import cage_json, commit_dir, json_default, save_cagemap
 from scan2cage.perception.bounds import Bounds
 
-__all__ = ["RESULT_SCHEMA", "STAGES", "commit_dir", "run_object"]
+__all__ = ["RESULT_SCHEMA", "STAGES", "run_object"]
 
 RESULT_SCHEMA = "scan2cage.result/1"
 _PANELS = 10
@@ -81,17 +81,6 @@ class _Run:
 
     def warn(self, stage: str, message: str) -> None:
         self.warnings.append({"stage": stage, "message": message})
-
-
-def commit_dir(tmp: Path, out: Path) -> None:
-    """Move the finished folder ``tmp`` to ``out``, replacing an older one only at the end."""
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-        os.replace(out, old / out.name)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
 
 
 def _probe(log_path: Path, settings: dict[str, Any]) -> tuple[LogFacts, dict[str, bytes]]:

@@ -24,7 +24,7 @@ from shapely.geometry import MultiPolygon, box
 from scan2cage.errors import InvalidInput
 from scan2cage.geometry.planar import polygon_to_geojson
 from scan2cage.ingest.loader import open_range_log
-from scan2cage.output import json_default
+from scan2cage.output import commit_dir, json_default
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.bounds import Bounds, validate_roi
 from scan2cage.perception.figure import plot_bounds
@@ -155,13 +155,7 @@ def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str]) -> Path:
         }
         (tmp / "bounds.json").write_text(json.dumps(doc, indent=2, default=json_default))
         plot_bounds(bounds, tmp / "bounds.png")
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-            os.replace(out, old / out.name)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+        commit_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
