@@ -35,8 +35,8 @@ def test_a_sound_family_passes_and_keeps_part_of_the_true_margin():
     assert [round(s.max_dispersion, 6) for s in true_map.caging_sets] == [1.0]  # d* = H²
     # the family's fingers sit outside P⁺ and its P⁻ is smaller: a smaller margin
     assert 0 < audit.margin_kept[0] < 1
-    assert audit.containment["family"] == {"inner_outside_truth_m2": 0.0,
-                                           "truth_outside_outer_m2": 0.0}
+    assert audit.containment["family"] == {"inner_outside_truth": 0.0,
+                                           "truth_outside_outer": 0.0}
 
 
 def test_claims_from_an_inner_bound_bigger_than_the_truth_are_caught():
@@ -62,8 +62,8 @@ def test_bounds_that_miss_the_truth_fail_even_without_caging_sets():
                             surface_tolerance=1e-3)
     assert not audit.passed and audit.formations_checked == 0 and not audit.failures
     c = audit.containment
-    assert c["carved"]["inner_outside_truth_m2"] > audit.bounds_tolerance_m2
-    assert c["simplified"]["truth_outside_outer_m2"] > audit.bounds_tolerance_m2
+    assert c["carved"]["inner_outside_truth"] > audit.bounds_tolerance
+    assert c["simplified"]["truth_outside_outer"] > audit.bounds_tolerance
     text = failure_summary(audit.to_dict())
     assert "carved bounds miss the truth" in text and "simplified bounds" in text
 
@@ -99,13 +99,13 @@ def test_a_family_that_fills_the_objects_hole_is_sound_only_as_the_solver_sees_i
     exact, _ = audit_planar(none, ring, _solve, bounds={"family": (covers_hole, ring)},
                             **kwargs)
     assert not exact.passed
-    assert exact.containment["family"]["inner_outside_truth_m2"] == pytest.approx(0.16)
+    assert exact.containment["family"]["inner_outside_truth"] == pytest.approx(0.16)
     filled, _ = audit_planar(none, ring, _solve, bounds={"family": (covers_hole, ring)},
                              filled=("family",), **kwargs)
-    assert filled.passed and filled.containment["family"]["inner_outside_truth_m2"] == 0
+    assert filled.passed and filled.containment["family"]["inner_outside_truth"] == 0
     assert filled.holes_filled == ("family",) and exact.holes_filled == ()
     bridging = box(0.05, 0.05, 1.2, 0.95)  # sticks out of the ring's outside
     leak, _ = audit_planar(none, ring, _solve, bounds={"family": (bridging, ring)},
                            filled=("family",), **kwargs)
     assert not leak.passed
-    assert leak.containment["family"]["inner_outside_truth_m2"] == pytest.approx(0.18)
+    assert leak.containment["family"]["inner_outside_truth"] == pytest.approx(0.18)

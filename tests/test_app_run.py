@@ -132,8 +132,8 @@ def test_a_log_whose_object_is_smaller_than_it_says_fails_the_audit_loudly(dumbb
     assert "SOUNDNESS AUDIT FAILED" in err
     audit = doc["audit"]
     assert audit["failures"], "the pinch formations must be found broken"
-    assert audit["containment"]["carved"]["inner_outside_truth_m2"] > \
-        audit["bounds_tolerance_m2"]
+    assert audit["containment"]["carved"]["inner_outside_truth"] > \
+        audit["bounds_tolerance"]
     assert "SOUNDNESS AUDIT FAILED" in (out / "report.html").read_text()
 
 
@@ -216,3 +216,17 @@ def test_the_object_page_states_what_each_assumption_means(dumbbell_run):
     page = (out / "report.html").read_text()
     for name in doc["assumptions"]:
         assert MEANINGS[name] in page, name
+
+
+def test_a_3d_log_caged_in_3d_is_audited_against_its_true_solid(tmp_path):
+    """The torus sample takes the 3D path (CoACD pieces, 3D cells): its bounds and its claims
+    are audited against the attached true mesh, in m³."""
+    out = tmp_path / "torus"
+    assert main(["run", str(SAMPLE / "torus_lidar3d_ring4_table.mcap"), "-o", str(out)]) == 0
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["caging_space"]["path"] == "3d"
+    audit = doc["audit"]
+    assert audit["units"] == "m³" and audit["passed"] and audit["bounds_contain_truth"]
+    assert set(audit["containment"]) == {"carved", "simplified"}
+    assert audit["true_stats"]["samples_inside"] > 0  # the samples do reach the solid
+    assert "m³" in (out / "report.html").read_text()

@@ -41,10 +41,11 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from scan2cage.app.simplify_planar import shrink
-from scan2cage.cage.cagemap import CageMap
+from scan2cage.cage.cagemap import CageMap, CagingSet
 from scan2cage.geometry.planar import fill_holes
 
-__all__ = ["AuditResult", "audit_planar", "failure_summary"]
+__all__ = ["AuditResult", "audit_planar", "claim_holds", "claimed_formations",
+           "failure_summary"]
 
 #: Relative slack on d* comparisons, on top of both maps' decision tolerances: both
 #: values are certified lower bounds from QPs stopped at a relative gap of 1e-10.
@@ -66,9 +67,11 @@ class AuditResult:
     truth_tolerance_m: float  # T = the truth simplified inside by this (0: the exact truth)
     rechecked_exact: int  # formations that failed for T and were checked on the exact truth
     containment: dict[str, dict[str, float]]  # per bound pair: P⁻ outside P, P outside P⁺
-    bounds_tolerance_m2: float
+    bounds_tolerance: float  # the containment values allowed (same units)
     bounds_contain_truth: bool
     holes_filled: tuple[str, ...] = ()  # bound pairs compared with every hole filled
+    units: str = "m²"  # of containment and bounds_tolerance: areas in 2D, volumes in 3D
+    unconfirmed: int = 0  # 3D: claims the inner proxy of the truth could not confirm
     true_stats: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -79,7 +82,16 @@ class AuditResult:
         return out
 
 
-def _samples(cm: CageMap, set_id: int, rep: np.ndarray, margin: float, count: int,
+def claimed_formations(cm: CageMap, s: CagingSet, count: int, rng: np.random.Generator
+                       ) -> list[tuple[np.ndarray, float, str]]:
+    """(formation, claimed d*, kind) to check for set ``s``: its representative, then up to
+    ``count`` formations around it that the map places in the same set."""
+    return [(s.representative, s.max_dispersion, "representative")] + [
+        (x, d, "sample") for x, d in
+        _formations_in_set(cm, s.id, s.representative, s.margin, count, rng)]
+
+
+def _formations_in_set(cm: CageMap, set_id: int, rep: np.ndarray, margin: float, count: int,
              rng: np.random.Generator) -> list[tuple[np.ndarray, float]]:
     """Formations around ``rep`` the family map puts in set ``set_id``, with their claimed d*."""
     out: list[tuple[np.ndarray, float]] = []
@@ -123,14 +135,11 @@ def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
     found: dict[int, float] = {}
     true_margin = {s.id: s.margin for s in proxy_map.caging_sets}
     for s in family_map.caging_sets if family_map is not None else ():
-        formations = [(s.representative, s.max_dispersion, "representative")]
-        formations += [(x, d, "sample") for x, d in
-                       _samples(family_map, s.id, s.representative, s.margin, samples, rng)]
-        for x, claimed, kind in formations:
+        for x, claimed, kind in claimed_formations(family_map, s, samples, rng):
             checked += 1
             clear = not bool(shapely.contains_xy(truth, x[:, 0], x[:, 1]).any())  # may touch
             q = proxy_map.query(x)
-            ok = clear and _holds(q, claimed, family_map, proxy_map)
+            ok = clear and claim_holds(q, claimed, family_map, proxy_map)
             if ok and kind == "representative" and q.caging_set is not None:
                 t = q.caging_set
                 ratio = s.margin / true_margin[t] if true_margin[t] > 0 else math.inf
@@ -139,7 +148,7 @@ def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
                 rechecked += 1
                 exact_map = exact_map or solve(truth)
                 q = exact_map.query(x)
-                ok = _holds(q, claimed, family_map, exact_map)
+                ok = claim_holds(q, claimed, family_map, exact_map)
             if not ok:
                 failures.append({"set": s.id, "kind": kind, "formation": x.tolist(),
                                  "claimed_max_dispersion": claimed,
@@ -149,8 +158,8 @@ def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
     for name, (lo, hi) in (bounds or {}).items():
         shapes = (lo, truth, hi) if name not in filled else map(fill_holes, (lo, truth, hi))
         lo, true_shape, hi = shapes
-        containment[name] = {"inner_outside_truth_m2": float(lo.difference(true_shape).area),
-                             "truth_outside_outer_m2": float(true_shape.difference(hi).area)}
+        containment[name] = {"inner_outside_truth": float(lo.difference(true_shape).area),
+                             "truth_outside_outer": float(true_shape.difference(hi).area)}
     allowed = surface_tolerance * float(truth.length) + 1e-12 * float(truth.area)
     contained = all(v <= allowed for c in containment.values() for v in c.values())
     result = AuditResult(
@@ -159,7 +168,7 @@ def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
         true_sets_found=len(found), margin_kept=dict(sorted(found.items())),
         truth_tolerance_m=float(truth_tolerance) if proxy is not truth else 0.0,
         rechecked_exact=rechecked,
-        containment=containment, bounds_tolerance_m2=allowed, bounds_contain_truth=contained,
+        containment=containment, bounds_tolerance=allowed, bounds_contain_truth=contained,
         holes_filled=tuple(name for name in containment if name in filled),
         true_stats={"cells": proxy_map.stats.get("cells"),
                     "total_s": proxy_map.stats.get("total_s"),
@@ -169,7 +178,7 @@ def audit_planar(family_map: CageMap | None, truth: BaseGeometry,
     return result, proxy_map
 
 
-def _holds(q, claimed: float, family_map: CageMap, true_map: CageMap) -> bool:
+def claim_holds(q, claimed: float, family_map: CageMap, true_map: CageMap) -> bool:
     """The true answer ``q`` confirms a claim of a caging formation with d* = ``claimed``."""
     slack = family_map.tolerance + true_map.tolerance + _REL_SLACK * abs(claimed)
     return bool(q.caging and q.max_dispersion is not None
@@ -180,8 +189,11 @@ def failure_summary(audit: dict[str, Any]) -> str:
     """One line on why an audit (``AuditResult.to_dict()``) failed, for tables and stderr."""
     text = f"SOUNDNESS AUDIT FAILED: {len(audit['failures'])} broken caging claim(s)"
     for name, c in audit["containment"].items():
-        if max(c.values()) > audit["bounds_tolerance_m2"]:
-            text += (f"; {name} bounds miss the truth: P⁻ {c['inner_outside_truth_m2']:.2g} m² "
-                     f"outside it, {c['truth_outside_outer_m2']:.2g} m² of it outside P⁺ "
-                     f"(allowed {audit['bounds_tolerance_m2']:.2g})")
+        worst = max(c["inner_outside_truth"], c["truth_outside_outer"])
+        if worst > audit["bounds_tolerance"] or c.get("inner_samples_outside_truth") or \
+                c.get("truth_samples_outside_outer"):
+            units = audit.get("units", "m²")
+            text += (f"; {name} bounds miss the truth: P⁻ {c['inner_outside_truth']:.2g} "
+                     f"{units} outside it, {c['truth_outside_outer']:.2g} {units} of it outside "
+                     f"P⁺ (allowed {audit['bounds_tolerance']:.2g})")
     return text

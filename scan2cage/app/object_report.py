@@ -104,18 +104,21 @@ def _audit(doc: dict[str, Any], files: set[str]) -> str:
     cls = "ok" if a["passed"] else "failed"
     kept = ", ".join(f"set {k}: {fmt(v)}" for k, v in a["margin_kept"].items()) or "–"
     filled_note = " (holes filled, as caging sees them)"
+    units = a.get("units", "m²")
     rows = [("verdict", Raw(f'<span class="{cls}">{verdict}</span>')),
             ("formations checked (representatives + samples)", a["formations_checked"]),
             ("formations breaking a claim", len(a["failures"])),
             *((f"{name} bounds{filled_note if name in a.get('holes_filled', ()) else ''}: "
-               "P⁻ area outside the truth / truth area outside P⁺ (m²)",
-               f"{fmt(c['inner_outside_truth_m2'])} / {fmt(c['truth_outside_outer_m2'])}")
+               f"P⁻ outside the truth / truth outside P⁺ ({units})",
+               f"{fmt(c['inner_outside_truth'])} / {fmt(c['truth_outside_outer'])}")
               for name, c in a["containment"].items()),
-            ("allowed (surface tolerance × perimeter, m²)", a["bounds_tolerance_m2"]),
+            (f"allowed ({units})", a["bounds_tolerance"]),
             ("bounds contain the truth", a["bounds_contain_truth"]),
             ("checked against", "the exact truth" if not a["truth_tolerance_m"] else
              f"the truth simplified inside by {fmt(a['truth_tolerance_m'])} m (a claim failing "
              f"there is checked on the exact truth: {a['rechecked_exact']} were)"),
+            *((("claims the inner proxy of the truth could not confirm (not broken)",
+                a["unconfirmed"]),) if a.get("units") == "m³" else ()),
             ("true caging sets", a["true_sets"]),
             ("true sets holding a family set (yield)",
              f"{a['true_sets_found']} ({fmt(a['yield'])})"),

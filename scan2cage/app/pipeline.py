@@ -155,6 +155,15 @@ def _truth_polygon(attachments: dict[str, bytes], z: float | None) -> BaseGeomet
     return None
 
 
+def _truth_solid(attachments: dict[str, bytes]) -> Any:
+    """The 3D ground truth (a watertight mesh), or None."""
+    if "ground_truth.ply" not in attachments:
+        return None
+    import trimesh
+
+    return trimesh.load(io.BytesIO(attachments["ground_truth.ply"]), file_type="ply")
+
+
 def _warn_pruned(cm: CageMap, run: _Run) -> None:
     """Roadmap vertices the dispersion ceiling left out: their answer is only "≥ ceiling"."""
     pruned = cm.stats.get("pruned", {}).get("vertices", {}).get("ceiling", 0)
@@ -277,11 +286,12 @@ def _audit_stage(pf: _PlanarFamily, truth: BaseGeometry, family_map: CageMap | N
 
 
 def _usable_truth(attachments: dict[str, bytes], z: float | None, facts: LogFacts,
-                  cfg: RunConfig, run: _Run) -> BaseGeometry | None:
-    """The true planar shape to audit against, or None (with a warning when one was due)."""
+                  cfg: RunConfig, run: _Run, *, solid: bool = False) -> Any:
+    """The true shape to audit against — planar (at height z for a 3D log), or the true
+    solid's mesh (``solid``) — or None (with a warning when one was due)."""
     if not cfg.audit:
         return None
-    truth = _truth_polygon(attachments, z)
+    truth = _truth_solid(attachments) if solid else _truth_polygon(attachments, z)
     if truth is None:
         if facts.generation is not None:
             run.warn("audit", "no usable ground truth attached: no soundness audit")
@@ -306,7 +316,7 @@ def _pipeline(log_path: Path, run: _Run, settings: dict[str, Any]) -> None:
     bounds = _bounds_stage(log_path, cfg, facts, run)
     planar, z = bounds, None
     if bounds.dimension == 3:
-        if cfg.space != "plane" and _try_spatial(bounds, cfg, run):
+        if cfg.space != "plane" and _try_spatial(bounds, cfg, run, attachments, facts):
             return
         planar, z = _slice_stage(bounds, cfg, run)
     else:
@@ -358,7 +368,8 @@ def _pipeline(log_path: Path, run: _Run, settings: dict[str, Any]) -> None:
     run.stage("figures", figures)
 
 
-def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run) -> bool:
+def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run, attachments: dict[str, bytes],
+                 facts: LogFacts) -> bool:
     """Cage a 3D family of CoACD pieces; False (with a warning) when that path fails.
 
     P⁻ alone is the family's own inner pieces taken as an exact shape.
@@ -401,8 +412,11 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run) -> bool:
     doc["cage_inner"] = _sets_summary(inner_map)
     doc["cells"] = family_map.stats["cells"]
     doc["audit"] = None
-    run.stage("audit", lambda: run.warn(
-        "audit", "the soundness audit covers planar caging only; none for 3D caging"))
+    truth = _usable_truth(attachments, None, facts, cfg, run, solid=True)
+    if truth is not None:
+        _audit_spatial_stage(truth, family, family_map, bounds, solve, facts, cfg, run)
+    else:
+        run.stage("audit", lambda: None)
 
     def figures() -> None:
         from scan2cage.report.plot_spatial import plot_caging_sets_3d
@@ -417,6 +431,27 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run) -> bool:
 
     run.stage("figures", figures)
     return True
+
+
+def _audit_spatial_stage(truth, family: ShapeFamily, family_map: CageMap, bounds: Bounds,
+                         solve: Callable[[ShapeFamily], CageMap], facts: LogFacts,
+                         cfg: RunConfig, run: _Run) -> None:
+    """The 3D audit (:mod:`scan2cage.app.audit_spatial`): T = pieces proved inside the truth."""
+    from scan2cage.app.audit_spatial import audit_spatial
+    from scan2cage.geometry.simplify import SimplifyOptions, family_from_meshes
+
+    def solve_truth() -> CageMap:
+        t = family_from_meshes(truth, opts=SimplifyOptions(**cfg.mesh_options()))
+        return solve(ShapeFamily(3, t.inner, t.inner, t.inner_shape, t.inner_shape))
+
+    declared = (facts.generation or {}).get("assumptions") or {}
+    audit = run.stage("audit", lambda: audit_spatial(
+        family_map, truth, family, (bounds.inner, bounds.outer), bounds.roi, solve_truth,
+        surface_tolerance=float(declared.get("surface_tolerance_m", 0.0)),
+        samples=cfg.audit_samples))
+    run.doc["audit"] = audit.to_dict()
+    if not audit.passed:
+        run.warn("audit", failure_summary(run.doc["audit"]))
 
 
 def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
