@@ -100,6 +100,6 @@ def plot_caging_sets(
     more = f" (first {len(shown)} of {len(sets)})" if len(sets) > len(shown) else ""
     fig.suptitle(f"{title}{more}\nred bar: √(d* − d_min), "
                  f"{bar_scale:.3g}× to scale", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.5 / fig.get_figheight()))  # room for the title
     fig.savefig(path, dpi=110)
     plt.close(fig)
