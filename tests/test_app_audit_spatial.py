@@ -80,6 +80,8 @@ def test_sound_bounds_and_claims_pass(exact):
     assert audit.passed and audit.bounds_contain_truth and not audit.failures
     assert audit.formations_checked >= len(family_map.caging_sets)
     assert audit.unconfirmed == 0  # T = the truth itself confirms every claim
+    assert audit.true_sets_found == audit.true_sets == len(family_map.caging_sets)
+    assert all(v == pytest.approx(1.0) for v in audit.margin_kept.values())  # same family
     assert all(v == 0 for c in audit.containment.values() for v in c.values())
 
 

@@ -16,12 +16,14 @@ interior (touching its surface is allowed, as in 2D),
 and is checked against T, convex pieces of the true mesh proved inside it
 (the simplification the family itself used): d*_T ≤ d*_P (Lemma 1), so a
 claim T confirms holds for P. T is smaller than P, so a claim T does not
-confirm is reported as *unconfirmed* (not as broken); T is only built when
-there is a claim to check.
+confirm is reported as *unconfirmed* (not as broken). The yield counts T's
+caging sets that hold a confirmed representative. T is only built when there
+is a claim to check.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -120,6 +122,7 @@ def audit_spatial(family_map: CageMap | None, truth: trimesh.Trimesh, family: Sh
                     for c in containment.values())
 
     failures, unconfirmed, checked = [], 0, 0
+    kept: dict[int, float] = {}  # T's set id → best family margin / its margin (the yield)
     true_map = None
     for s in family_map.caging_sets if family_map is not None else ():
         for x, claimed, kind in claimed_formations(family_map, s, samples, rng):
@@ -134,10 +137,14 @@ def audit_spatial(family_map: CageMap | None, truth: trimesh.Trimesh, family: Sh
                                  "fingers_clear_of_truth": False})
             elif not claim_holds(q, claimed, family_map, true_map):
                 unconfirmed += 1
+            elif kind == "representative" and q.caging_set is not None:
+                t = next(c for c in true_map.caging_sets if c.id == q.caging_set)
+                kept[t.id] = max(kept.get(t.id, 0.0),
+                                 s.margin / t.margin if t.margin > 0 else math.inf)
     return AuditResult(
         passed=not failures and contained, formations_checked=checked,
         failures=tuple(failures), true_sets=len(true_map.caging_sets) if true_map else 0,
-        true_sets_found=0, margin_kept={}, truth_tolerance_m=0.0,
+        true_sets_found=len(kept), margin_kept=dict(sorted(kept.items())), truth_tolerance_m=0.0,
         rechecked_exact=0, containment=containment, bounds_tolerance=0.0,
         bounds_contain_truth=contained, units="m³",
         unconfirmed=unconfirmed,
