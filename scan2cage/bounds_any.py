@@ -13,6 +13,7 @@ writes it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Sequence
@@ -59,8 +60,6 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
                                 assumptions=assumptions, topics=topics, z_cut=z_cut,
                                 max_range=max_range, progress=progress)
     else:
-        import dataclasses
-
         from scan2cage.multiview.pipeline import MultiviewOptions, multiview_bounds
 
         options = multiview or MultiviewOptions()
@@ -68,6 +67,4 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
             options = dataclasses.replace(options, topics=tuple(topics))
         bounds = multiview_bounds(log_path, fixed_frame=fixed_frame, roi=roi,
                                   assumptions=assumptions, options=options, z_cut=z_cut)
-    return Bounds(dimension=bounds.dimension, roi=bounds.roi, inner=bounds.inner,
-                  outer=bounds.outer, assumptions=bounds.assumptions, points=bounds.points,
-                  stats={**bounds.stats, "data_kind": kind})
+    return dataclasses.replace(bounds, stats={**bounds.stats, "data_kind": kind})

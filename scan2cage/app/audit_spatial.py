@@ -128,7 +128,8 @@ def audit_spatial(family_map: CageMap | None, truth: trimesh.Trimesh, family: Sh
         for x, claimed, kind in claimed_formations(family_map, s, samples, rng):
             checked += 1
             clear = not _strictly_inside(scene, x, tolerance).any()  # touching is allowed
-            true_map = true_map or solve_truth()
+            if true_map is None:
+                true_map = solve_truth()
             q = true_map.query(x)
             if not clear:
                 failures.append({"set": s.id, "kind": kind, "formation": x.tolist(),

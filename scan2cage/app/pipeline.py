@@ -45,7 +45,7 @@ from scan2cage.cage.solver import SolverOptions
 from scan2cage.errors import InvalidInput, Scan2CageError
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
-from scan2cage.ingest.loader import open_range_log, open_view_log
+from scan2cage.ingest.loader import log_data_kind, open_range_log, open_view_log
 from scan2cage.output import cage_json, commit_dir, json_default, save_cagemap
 from scan2cage.perception.bounds import Bounds
 
@@ -87,15 +87,9 @@ def _probe(log_path: Path, settings: dict[str, Any]) -> tuple[LogFacts, dict[str
     """The log's dimension, kind, generation record and ground-truth attachments."""
     topics = settings.get("topics", {}).get("value")
     frame = settings.get("fixed_frame", {}).get("value")
-    try:
-        src = open_range_log(log_path, frame, topics)
-        kind = "range"
-    except InvalidInput as range_error:
-        try:
-            src = open_view_log(log_path, frame, topics)
-            kind = "colour"
-        except InvalidInput:
-            raise range_error from None
+    kind = log_data_kind(log_path, topics)  # the same routing as bounds_from_log
+    opener = open_range_log if kind == "range" else open_view_log
+    src = opener(log_path, frame, topics)
     with src:
         report = src.report
         attachments = dict(report.ground_truth)
@@ -387,7 +381,7 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run, attachments: dict[st
         family = run.stage("simplify", simplify)
         family_map = run.stage("cage", lambda: solve(family))
         _warn_pruned(family_map, run)
-    except (Scan2CageError, ImportError, AttributeError, ValueError) as exc:
+    except (Scan2CageError, ValueError) as exc:  # bad or degenerate input, not bugs
         if cfg.space == "3d":
             raise
         run.warn("cage", f"3D caging did not run ({type(exc).__name__}: {exc}); caged in the "

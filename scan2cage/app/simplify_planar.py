@@ -36,7 +36,7 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.errors import InvalidInput
 from scan2cage.geometry.planar import fill_holes
-from scan2cage.perception.grid import GridSet, mask_polygons
+from scan2cage.perception.grid import GridSet
 
 __all__ = ["PlanarSimplification", "grid_polygons", "grow", "shrink", "simplify_bounds"]
 
@@ -71,21 +71,14 @@ class PlanarSimplification:
 
 
 def grid_polygons(cells: GridSet, roi: tuple[float, ...]) -> BaseGeometry:
-    """The union of a 2D grid set's cells, clipped to ``roi``, with shared corners identical.
-
-    The cells are united in integer grid coordinates (exact) and only then mapped to
-    metres, so every corner has one floating-point value: neighbouring cells cannot
-    leave the 1e-17 m slits that uniting boxes with separately rounded corners does.
+    """The union of a 2D grid set's cells (corners shared exactly), clipped to ``roi``.
 
     >>> from scan2cage.perception.grid import Grid
     >>> g = Grid(origin=np.array([0.1234567, 0.3]), cell=0.0024, shape=(50, 3))
     >>> grid_polygons(GridSet(g, np.ones((50, 3), bool)), (0, 0, 1, 1)).geom_type
     'Polygon'
     """
-    exact = mask_polygons(cells.mask, np.zeros(2), 1.0)
-    origin, size = np.asarray(cells.grid.origin, dtype=float), float(cells.grid.cell)
-    metres = shapely.transform(exact, lambda ij: origin + size * ij)
-    return metres.intersection(shapely.box(*roi))
+    return cells.polygons().intersection(shapely.box(*roi))
 
 
 def _polygons(geom: BaseGeometry) -> BaseGeometry:

@@ -131,6 +131,10 @@ class GridSet:
 def mask_polygons(mask: np.ndarray, origin: np.ndarray, cell: float) -> BaseGeometry:
     """The exact union of the true cells of a 2D ``mask`` (axis 0 = x, axis 1 = y) as polygons.
 
+    The cells are united in integer grid coordinates (exact) and only then mapped to
+    metres, so every corner has one floating-point value: neighbouring cells cannot
+    leave the 1e-17 m slits that uniting boxes with separately rounded corners does.
+
     >>> mask_polygons(np.array([[True, True], [False, True]]), np.zeros(2), 1.0).area
     3.0
     """
@@ -140,9 +144,9 @@ def mask_polygons(mask: np.ndarray, origin: np.ndarray, cell: float) -> BaseGeom
     d = np.diff(np.pad(m, ((0, 0), (1, 1))), axis=1)  # runs along y for each x column
     col, start = np.nonzero(d == 1)
     _, end = np.nonzero(d == -1)
-    x0 = origin[0] + cell * col
-    boxes = shapely.box(x0, origin[1] + cell * start, x0 + cell, origin[1] + cell * end)
-    return shapely.simplify(shapely.union_all(boxes), 0.0)
+    exact = shapely.simplify(shapely.union_all(shapely.box(col, start, col + 1, end)), 0.0)
+    origin = np.asarray(origin, dtype=float)
+    return shapely.transform(exact, lambda ij: origin + float(cell) * ij)
 
 
 def _critical(m: np.ndarray) -> np.ndarray:
