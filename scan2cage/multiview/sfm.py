@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import tempfile
 import time
 from collections.abc import Sequence
@@ -62,7 +63,10 @@ class SfmOptions:
     path: str = "auto"
     max_pose_epipolar_px: float = 2.0  # "too noisy" threshold on the TF poses
     alignment_inlier_m: float = 0.02  # mapping path: camera-centre inlier threshold
-    num_threads: int = 2
+    #: matching and reconstruction threads; None: ``OMP_NUM_THREADS`` if set (a batch worker
+    #: sets 1), else every CPU. Feature extraction always runs on one: with more, COLMAP
+    #: numbers the images in the order they finish and the points differ from run to run.
+    num_threads: int | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -72,7 +76,8 @@ class SfmOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InvalidInput(f"{name} must be finite and > 0, got {value!r}")
-        if (self.max_num_features < 16 or self.num_threads < 1 or self.min_pair_inliers < 8
+        threads = 1 if self.num_threads is None else self.num_threads
+        if (self.max_num_features < 16 or threads < 1 or self.min_pair_inliers < 8
                 or self.max_image_size < 64):
             raise InvalidInput(f"need max_num_features ≥ 16, num_threads ≥ 1, "
                                f"min_pair_inliers ≥ 8 and max_image_size ≥ 64, got "
@@ -196,10 +201,16 @@ def _colmap_camera(model: CameraModel, camera_id: int) -> pycolmap.Camera:
     return camera
 
 
+def _threads(options: SfmOptions) -> int:
+    if options.num_threads is not None:
+        return options.num_threads
+    return int(os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1)
+
+
 def _extract(views: tuple[CameraView, ...], names: list[str], work: Path,
              options: SfmOptions) -> None:
     extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = options.num_threads
+    extraction.num_threads = 1  # reproducible image order (SfmOptions.num_threads)
     extraction.max_image_size = options.max_image_size
     extraction.sift.first_octave = options.first_octave
     extraction.sift.max_num_features = options.max_num_features
@@ -232,7 +243,7 @@ def _match(pairs: list[tuple[int, int]], names: list[str], work: Path,
     pair_file = work / "pairs.txt"
     pair_file.write_text("\n".join(f"{names[i]} {names[j]}" for i, j in pairs) + "\n")
     matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = options.num_threads
+    matching.num_threads = _threads(options)
     pairing = pycolmap.ImportedPairingOptions()
     pairing.match_list_path = str(pair_file)
     verification = pycolmap.TwoViewGeometryOptions()
@@ -280,7 +291,7 @@ def _overlap_report(n_views: int, pairs: list[tuple[int, int]],
 
 def _mapper_options(options: SfmOptions) -> pycolmap.IncrementalPipelineOptions:
     mapper = pycolmap.IncrementalPipelineOptions()
-    mapper.num_threads = options.num_threads
+    mapper.num_threads = _threads(options)
     mapper.random_seed = options.seed
     mapper.ba_refine_focal_length = False
     mapper.ba_refine_principal_point = False
