@@ -22,7 +22,7 @@ from app_helpers import (
     write_truncated_log,
 )
 
-from scan2cage.app.batch import run_batch
+from scan2cage.app.batch import expected_seconds, run_batch
 from scan2cage.app.config import settings_from
 from scan2cage.cli import main
 
@@ -184,3 +184,25 @@ def test_dask_gives_the_same_summary_as_local_processes(good_logs, tmp_path):
     for a, b in zip(local.rows, remote.rows, strict=True):
         assert {k: a[k] for k in COMPARED} == pytest.approx({k: b[k] for k in COMPARED})
     assert (tmp_path / "dask" / "index.html").is_file()
+
+
+def test_logs_expected_to_take_longest_go_first(good_logs, tmp_path):
+    folder, out = tmp_path / "logs", tmp_path / "out"
+    folder.mkdir()
+    for log in good_logs[:2]:
+        shutil.copy(log, folder)
+    small, large = (folder / p.name for p in good_logs[:2])
+    assert small.stat().st_size < large.stat().st_size
+    assert 0 < expected_seconds(small, out / "none.json") < expected_seconds(large, out / "x")
+    write_truncated_log(small, tmp_path / "cut.mcap")
+    write_tf_only_log(tmp_path / "tf_only.mcap")
+    assert expected_seconds(tmp_path / "cut.mcap", out / "x") == 0.0
+    assert expected_seconds(tmp_path / "tf_only.mcap", out / "x") == 0.0
+    # a stale earlier result (no fingerprint: recomputed) tells the smaller log is the slow one
+    (out / "objects" / small.stem).mkdir(parents=True)
+    (out / "objects" / small.stem / "result.json").write_text('{"run_time_s": 100.0}')
+    assert expected_seconds(small, out / "objects" / small.stem / "result.json") == 100.0
+    summary = run_batch(folder, out, settings_from({}), jobs=1)
+    assert summary.counts["computed"] == 2
+    stamps = _stamps(out)
+    assert stamps[small.stem][1] < stamps[large.stem][1]

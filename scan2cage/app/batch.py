@@ -11,7 +11,8 @@ same object. A result is up to date when its fingerprint (input bytes,
 settings, scan2cage version) matches and it did not fail. A failing log
 becomes a failure row; a worker that dies becomes one too. Local workers
 run their libraries single-threaded (parallelism is across objects); the
-longest logs (by size) go first. The dataset report is written at the end.
+logs expected to take longest go first (:func:`expected_seconds`), so no long one
+starts last. The dataset report is written at the end.
 """
 
 from __future__ import annotations
@@ -34,11 +35,17 @@ from typing import Any
 
 from scan2cage.app.dataset_report import summary_row, write_dataset_report
 from scan2cage.app.fingerprint import fingerprint, stored_fingerprint
-from scan2cage.errors import InvalidInput
+from scan2cage.errors import InvalidInput, Scan2CageError
 
-__all__ = ["BatchSummary", "find_logs", "print_summary", "process_object", "run_batch"]
+__all__ = ["BatchSummary", "expected_seconds", "find_logs", "print_summary", "process_object",
+           "run_batch"]
 
 _KEEP = ("ok", "audit_failed")  # stored statuses that count as done
+#: Rough seconds per megabyte of log by its costliest data type, measured on the sample set
+#: (benchmarks/bench_app.py): a 3D cloud goes on to CoACD and 3D caging, a few kB of
+#: LaserScans to planar caging. Only the order of the work depends on these.
+_SECONDS_PER_MB = {"sensor_msgs/PointCloud2": 8.0, "sensor_msgs/LaserScan": 50.0,
+                   "sensor_msgs/CompressedImage": 2.0, "sensor_msgs/Image": 1.0}
 #: Thread pools of the libraries below us (numba prange, OpenMP in CoACD, BLAS): one
 #: thread each in a worker, so N workers share N cores instead of oversubscribing them.
 _THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
@@ -85,6 +92,25 @@ def find_logs(root: str | Path) -> list[tuple[str, Path]]:
             n += "-" + hashlib.sha256(str(p.relative_to(root)).encode()).hexdigest()[:8]
         out.append((n, p))
     return out
+
+
+def expected_seconds(log: Path, result_json: Path) -> float:
+    """How long ``log`` will probably take: its last run time if it was run before (with
+    whatever settings), else its size × the cost of its costliest data type; 0 when the
+    log cannot be read (it will fail fast)."""
+    from scan2cage.ingest.loader import open_log
+
+    try:
+        return float(json.loads(result_json.read_text())["run_time_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    try:
+        with open_log(log) as opened:
+            rate = max((_SECONDS_PER_MB.get(c.schema_name, 0.0)
+                        for c in opened.channels.values()), default=0.0)
+    except (Scan2CageError, OSError, ValueError):  # its failure row comes later
+        return 0.0
+    return rate * log.stat().st_size / 1e6
 
 
 @contextmanager
@@ -195,7 +221,8 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
             rows[name] = _stored_row(out, name, "up to date")
         else:
             todo.append((name, path))
-    todo.sort(key=lambda item: -item[1].stat().st_size)  # longest first: better balance
+    todo.sort(key=lambda item: -expected_seconds(item[1], out / "objects" / item[0]
+                                                 / "result.json"))
     bar = tqdm(total=len(todo), disable=not progress, unit="log", desc="batch")
     args = {name: (str(path), str(out), name, settings) for name, path in todo}
     try:
