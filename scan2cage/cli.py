@@ -103,7 +103,7 @@ def add_mesh_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
 
     ``defaults`` False leaves unset flags None (run/batch resolve them with their sources).
     """
-    from scan2cage.geometry.simplify import SimplifyOptions
+    from scan2cage.geometry.simplify_options import SimplifyOptions
 
     d = SimplifyOptions()
     g = p.add_argument_group("3D meshes: convex pieces (P⁻ only shrinks, P⁺ only grows)")

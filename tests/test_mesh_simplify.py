@@ -93,7 +93,10 @@ def test_boxes_are_nearly_exact(families):
     # the dumbbell is three boxes: the pieces should be boxes too, within the margins
     notes = families["dumbbell"].notes
     assert notes["inner"]["fraction_lost"] < 1e-3 and notes["outer"]["fraction_gained"] < 2e-3
-    assert [len(p.b) for p in families["dumbbell"].outer] == [6, 6, 6]
+    # boxes, three or four of them: CoACD cuts a head in two for some seeds (with its own
+    # default effort too: 3, 4, 3, 4 pieces for seeds 0-3)
+    pieces = families["dumbbell"].outer
+    assert all(len(p.b) == 6 for p in pieces) and len(pieces) <= 4
 
 
 def test_coverage_is_repaired_when_the_parts_miss_the_mesh():

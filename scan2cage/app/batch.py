@@ -33,9 +33,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from scan2cage.app.dataset_report import summary_row, write_dataset_report
 from scan2cage.app.fingerprint import fingerprint, stored_fingerprint
-from scan2cage.errors import InvalidInput, Scan2CageError
+from scan2cage.errors import InvalidInput
 
 __all__ = ["BatchSummary", "expected_seconds", "find_logs", "print_summary", "process_object",
            "run_batch"]
@@ -96,20 +95,22 @@ def find_logs(root: str | Path) -> list[tuple[str, Path]]:
 
 def expected_seconds(log: Path, result_json: Path) -> float:
     """How long ``log`` will probably take: its last run time if it was run before (with
-    whatever settings), else its size × the cost of its costliest data type; 0 when the
-    log cannot be read (it will fail fast)."""
-    from scan2cage.ingest.loader import open_log
+    whatever settings), else its size × the cost of its costliest data type (from the MCAP
+    summary); 0 when that cannot be read (the log then fails fast or is small)."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
 
     try:
         return float(json.loads(result_json.read_text())["run_time_s"])
     except (OSError, ValueError, KeyError, TypeError):
         pass
     try:
-        with open_log(log) as opened:
-            rate = max((_SECONDS_PER_MB.get(c.schema_name, 0.0)
-                        for c in opened.channels.values()), default=0.0)
-    except (Scan2CageError, OSError, ValueError):  # its failure row comes later
+        with open(log, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except (OSError, McapError, ValueError, EOFError):
         return 0.0
+    names = [s.name.replace("/msg/", "/") for s in (summary.schemas.values() if summary else ())]
+    rate = max((_SECONDS_PER_MB.get(n, 0.0) for n in names), default=0.0)
     return rate * log.stat().st_size / 1e6
 
 
@@ -130,9 +131,15 @@ def _up_to_date(result_json: Path, fp: dict[str, str]) -> bool:
     return bool(stored and stored.get("digest") == fp["digest"] and stored["status"] in _KEEP)
 
 
+def _row(doc: dict[str, Any], name: str, state: str) -> dict[str, Any]:
+    from scan2cage.app.dataset_report import summary_row
+
+    return {**summary_row(doc, f"objects/{name}/report.html"), "state": state}
+
+
 def _stored_row(out_root: Path, name: str, state: str) -> dict[str, Any]:
     doc = json.loads((out_root / "objects" / name / "result.json").read_text())
-    return {**summary_row(doc, f"objects/{name}/report.html"), "state": state}
+    return _row(doc, name, state)
 
 
 def _clean_leftovers(objects: Path, name: str) -> None:
@@ -157,7 +164,7 @@ def process_object(log: str, out_root: str, name: str, settings: dict[str, Any])
             return _stored_row(root, name, "up to date")
         _clean_leftovers(objects, name)
         doc = run_object(log, objects / name, settings, name=name)
-    return {**summary_row(doc, f"objects/{name}/report.html"), "state": "computed"}
+    return _row(doc, name, "computed")
 
 
 def _crash_row(log: Path, root: Path, name: str, settings: dict[str, Any],
@@ -178,7 +185,7 @@ def _crash_row(log: Path, root: Path, name: str, settings: dict[str, Any],
         write_object_report(tmp, doc)
         (tmp / "result.json").write_text(json.dumps(doc, indent=1) + "\n")
         commit_dir(tmp, objects / name)
-    return {**summary_row(doc, f"objects/{name}/report.html"), "state": "computed"}
+    return _row(doc, name, "computed")
 
 
 def _single_threaded() -> None:
@@ -252,6 +259,8 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
               "ok": sum(r["status"] == "ok" for r in ordered),
               "failed": sum(r["status"] == "failed" for r in ordered),
               "audit_failed": sum(r["status"] == "audit_failed" for r in ordered)}
+    from scan2cage.app.dataset_report import write_dataset_report
+
     index = write_dataset_report(out)
     return BatchSummary(ordered, index, time.perf_counter() - t0, counts)
 

@@ -15,12 +15,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
-from scan2cage.app.audit import failure_summary
 from scan2cage.app.htmlpage import Raw, esc, fmt, page, table
 
 __all__ = ["COLUMNS", "SUMMARY_SCHEMA", "load_rows", "summary_row", "write_dataset_report"]
@@ -69,6 +63,8 @@ def summary_row(doc: dict[str, Any], link: str) -> dict[str, Any]:
     err = doc.get("error") or {}
     note = f"{err['type']}: {err['message']}" if err else ""
     if audit and not audit["passed"]:
+        from scan2cage.app.audit import failure_summary  # heavy: only when one failed
+
         note = failure_summary(audit)
     return {
         "object": doc.get("object"),
@@ -105,6 +101,11 @@ def load_rows(out_dir: str | Path) -> list[dict[str, Any]]:
 
 def _plot(path: Path, rows: list[dict[str, Any]], x: str, y: str, xlabel: str, ylabel: str,
           title: str, logy: bool = False) -> None:
+    import matplotlib  # here, not at the top: a batch's parent process starts faster
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(5.2, 4.0))
     for dim, marker in ((2, "o"), (3, "s")):
         pts = [(r[x], r[y], r["object"]) for r in rows

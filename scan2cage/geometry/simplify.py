@@ -31,7 +31,7 @@ convex pieces inside and outside it, and ``ShapeFamily.exact`` is False.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from importlib.metadata import version
 from pathlib import Path
 
@@ -60,6 +60,7 @@ from scan2cage.geometry.polyhedron import (
     subtract_polyhedron,
     to_convex_polytope,
 )
+from scan2cage.geometry.simplify_options import SimplifyOptions
 
 __all__ = [
     "SimplifyOptions",
@@ -73,48 +74,6 @@ __all__ = [
 ]
 
 REL_TOL = 1e-9  # geometric decisions, × the mesh's size
-
-
-@dataclass(frozen=True)
-class SimplifyOptions:
-    """How a mesh becomes convex pieces; lengths are fractions of the mesh's longest side.
-
-    ``threshold``, ``max_convex_hull`` and ``seed`` go to CoACD (concavity allowed in a
-    part, most parts). ``max_facets`` bounds each piece's facets and ``detail`` is the
-    smallest protrusion given a facet of its own (the cell count, hence the solver's
-    time, grows with facets). ``margin`` is the clearance both bounds keep from the
-    surface (robustness against rounding); ``max_grow`` the most a P⁺ plane moves out
-    to close a gap before the gap is bisected (see ``outer_pieces``).
-    A mesh of more than ``coacd_input_faces`` triangles is simplified (manifold3d, every
-    surface moved by less than ``coacd_input_tolerance``; 0 turns it off) before CoACD
-    sees it: CoACD's time grows with the mesh, and its parts only steer — both bounds
-    are proved against the real mesh.
-    """
-
-    threshold: float = 0.05
-    max_convex_hull: int = 8
-    seed: int = 0
-    coacd_input_tolerance: float = 1e-3
-    coacd_input_faces: int = 5000
-    max_facets: int = 12
-    detail: float = 2e-3
-    margin: float = 1e-6
-    max_grow: float = 1e-3
-
-    def __post_init__(self) -> None:
-        if not 0 < self.threshold <= 1:
-            raise InvalidInput(f"CoACD threshold must be in (0, 1], got {self.threshold}")
-        if self.max_convex_hull != -1 and self.max_convex_hull < 1:
-            raise InvalidInput(f"max_convex_hull must be -1 (no limit) or at least 1, got "
-                               f"{self.max_convex_hull}")
-        if self.max_facets < 6:
-            raise InvalidInput(f"max_facets must be at least 6, got {self.max_facets}")
-        for name in ("detail", "margin", "max_grow", "coacd_input_tolerance"):
-            if not 0 <= getattr(self, name) < 0.5:
-                raise InvalidInput(f"{name} must be a fraction in [0, 0.5) of the mesh's size, "
-                                   f"got {getattr(self, name)}")
-        if not self.margin > 0:
-            raise InvalidInput("margin must be positive (it absorbs rounding)")
 
 
 def _import_coacd():
@@ -149,7 +108,8 @@ def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.n
     vertices, faces = _coacd_input(mesh, opts)
     parts = coacd.run_coacd(coacd.Mesh(vertices, faces),
                             threshold=opts.threshold, max_convex_hull=opts.max_convex_hull,
-                            seed=opts.seed, preprocess_mode="off")
+                            seed=opts.seed, preprocess_mode="off", resolution=opts.resolution,
+                            mcts_iterations=opts.mcts_iterations)
     return [np.asarray(v, dtype=float) for v, _ in parts], time.perf_counter() - start
 
 
