@@ -462,16 +462,16 @@ def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
 
     log_path, out = Path(log_path), Path(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     t0 = time.perf_counter()
     bar = tqdm(total=len(STAGES), disable=not progress, unit="stage", leave=False,
                desc=log_path.name)
-    run = _Run(tmp, bar)
-    doc = run.doc
-    doc.update({"schema": RESULT_SCHEMA, "scan2cage_version": scan2cage_version(),
-                "object": name or log_path.stem, "log": str(log_path),
-                "fingerprint": fingerprint(log_path, settings), "settings": settings})
-    try:
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:  # from here on, an interrupt (Ctrl-C) removes tmp
+        run = _Run(tmp, bar)
+        doc = run.doc
+        doc.update({"schema": RESULT_SCHEMA, "scan2cage_version": scan2cage_version(),
+                    "object": name or log_path.stem, "log": str(log_path),
+                    "fingerprint": fingerprint(log_path, settings), "settings": settings})
         try:
             _pipeline(log_path, run, settings)
             audit = doc.get("audit")
