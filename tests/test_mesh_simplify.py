@@ -93,8 +93,8 @@ def test_boxes_are_nearly_exact(families):
     # the dumbbell is three boxes: the pieces should be boxes too, within the margins
     notes = families["dumbbell"].notes
     assert notes["inner"]["fraction_lost"] < 1e-3 and notes["outer"]["fraction_gained"] < 2e-3
-    # boxes, three or four of them: CoACD cuts a head in two for some seeds (with its own
-    # default effort too: 3, 4, 3, 4 pieces for seeds 0-3)
+    # boxes, three or four of them: CoACD cuts a head in two for some seeds (3, 4, 3, 4
+    # pieces for seeds 0-3; always 4 at resolution 1000 and 60 iterations)
     pieces = families["dumbbell"].outer
     assert all(len(p.b) == 6 for p in pieces) and len(pieces) <= 4
 

@@ -18,11 +18,10 @@ class SimplifyOptions:
     ``threshold``, ``max_convex_hull``, ``seed``, ``resolution`` and ``mcts_iterations`` go
     to CoACD (concavity allowed in a part, most parts, surface samples of the concavity
     measure, tree-search iterations per cut). Resolution 1000 and 60 iterations (CoACD's
-    own defaults: 2000 and 150) make it 1.5–2.5× faster; over seeds 0–2 on the synthetic
-    torus, mug and L-bracket and a carved torus bound, the volume the bounds lose or gain
-    stays within the spread from one seed to the next (the worst case, the exact torus:
-    P⁻ loses 35–39 % instead of 31–37 %), and boxes stay exact (a threshold of 0.1 would
-    be 4× faster still on the carved torus but leaves them inexact).
+    own defaults: 2000 and 150) make CoACD 1.5–2.5× faster at no cost beyond the spread
+    from one seed to the next: over seeds 0–2 the synthetic dumbbell gives 104/105/105
+    cells (own defaults 82/82/105), the L-bracket 82/81/81 (82/84/139) with P⁻ losing
+    16.5/21.6/24.5 % (16.5/35.2/22.7 %); boxes stay exact.
     ``max_facets`` bounds each piece's facets and ``detail`` is the
     smallest protrusion given a facet of its own (the cell count, hence the solver's
     time, grows with facets). ``margin`` is the clearance both bounds keep from the
