@@ -1,13 +1,16 @@
 """Application speed (issue 5): the sample set end to end, ``--jobs 1`` against ``--jobs 2``.
 
-Runs ``scan2cage batch datasets/sample`` twice from scratch (fresh output
-folders, so nothing is up to date), each as its own process like a user
-would, and prints the wall time of each, the parallel speed-up (target
-≥ 1.8× on 2 cores) and the share of time per pipeline stage summed over the
-objects (from their result.json). Other load on the machine distorts the
-speed-up; ``uptime`` is printed before and after.
+Runs ``scan2cage batch datasets/sample`` from scratch (fresh output folders,
+so nothing is up to date) with ``--jobs 1`` and then ``--jobs 2``, each as its
+own process like a user would, ``--repeats`` times, and prints the wall time
+of each run, the speed-up of each pair and their median (target ≥ 1.8× on
+2 cores), and the share of time per pipeline stage summed over the objects
+(from their result.json, last ``--jobs 2`` run). The speed of this virtual
+machine drifts by ±10 % over minutes, so a pair runs back to back and the
+median of the pairs is the figure; the load average is printed before and
+after.
 
-    python3 benchmarks/bench_app.py [--sample DIR] [--keep OUT] [-- extra batch flags]
+    python3 benchmarks/bench_app.py [--sample DIR] [--repeats N] [--keep OUT] [-- batch flags]
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -60,18 +64,28 @@ def stage_table(out: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sample", type=Path, default=REPO / "datasets" / "sample")
-    parser.add_argument("--keep", type=Path, help="keep the --jobs 2 output here")
+    parser.add_argument("--repeats", type=int, default=3, help="pairs of runs (default 3)")
+    parser.add_argument("--keep", type=Path, help="keep the last --jobs 2 output here")
     parser.add_argument("extra", nargs="*", help="flags passed on to scan2cage batch")
     args = parser.parse_args()
     print(f"{os.cpu_count()} CPUs; load before: {os.getloadavg()}")
     work = Path(tempfile.mkdtemp(prefix="bench-app-"))
+    pairs = []
     try:
-        one = batch(args.sample, work / "jobs1", 1, args.extra)
-        two = batch(args.sample, work / "jobs2", 2, args.extra)
+        for _ in range(args.repeats):
+            shutil.rmtree(work, ignore_errors=True)
+            one = batch(args.sample, work / "jobs1", 1, args.extra)
+            two = batch(args.sample, work / "jobs2", 2, args.extra)
+            pairs.append((one, two))
         print(f"load after: {os.getloadavg()}")
-        print("\n| run | wall (s) |\n| --- | ---: |")
-        print(f"| --jobs 1 | {one:.1f} |\n| --jobs 2 | {two:.1f} |")
-        print(f"\nspeed-up of --jobs 2 over --jobs 1: {one / two:.2f}× (target ≥ 1.8×)")
+        print("\n| pair | --jobs 1 wall (s) | --jobs 2 wall (s) | speed-up |\n"
+              "| --- | ---: | ---: | ---: |")
+        for i, (one, two) in enumerate(pairs, 1):
+            print(f"| {i} | {one:.1f} | {two:.1f} | {one / two:.2f}× |")
+        ratios = sorted(one / two for one, two in pairs)
+        print(f"\nspeed-up of --jobs 2 over --jobs 1, median of {len(pairs)} pairs: "
+              f"{statistics.median(ratios):.2f}× (range {ratios[0]:.2f}–{ratios[-1]:.2f}×; "
+              "target ≥ 1.8×)")
         stage_table(work / "jobs2")
         if args.keep:
             shutil.rmtree(args.keep, ignore_errors=True)
