@@ -7,8 +7,8 @@ of each run, the speed-up of each pair and their median (target ≥ 1.8× on
 2 cores), and the share of time per pipeline stage summed over the objects
 (from their result.json, last ``--jobs 2`` run). The speed of this virtual
 machine drifts by ±10 % over minutes, so a pair runs back to back and the
-median of the pairs is the figure; the load average is printed before and
-after.
+median of the pairs is the figure; one untimed ``--jobs 2`` run first warms
+the disk and numba caches. The load average is printed before and after.
 
     python3 benchmarks/bench_app.py [--sample DIR] [--repeats N] [--keep OUT] [-- batch flags]
 """
@@ -39,7 +39,7 @@ def batch(sample: Path, out: Path, jobs: int, extra: list[str]) -> float:
     wall = time.perf_counter() - t0
     if done.returncode not in (0, 1, 3):
         raise SystemExit(f"batch failed ({done.returncode}):\n{done.stderr}")
-    print(done.stdout.strip().splitlines()[0])
+    print(f"--jobs {jobs}: {done.stdout.strip().splitlines()[0]}")
     return wall
 
 
@@ -72,6 +72,7 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="bench-app-"))
     pairs = []
     try:
+        batch(args.sample, work / "warm-up", 2, args.extra)
         for _ in range(args.repeats):
             shutil.rmtree(work, ignore_errors=True)
             one = batch(args.sample, work / "jobs1", 1, args.extra)

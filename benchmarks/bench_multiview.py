@@ -58,7 +58,8 @@ def main() -> None:
               f"{'reproj':>12} {'unknown':>8}  path")
     with tempfile.TemporaryDirectory() as tmp:
         log = _log(Path(tmp))
-        print(f"log: {log.name}; SIFT first_octave {sfm.first_octave}, 2 threads; "
+        print(f"log: {log.name}; SIFT first_octave {sfm.first_octave}, extraction on 1 thread, "
+              "matching on 2; "
               f"voxel {MUG.voxel_size} m, ρ {MUG.min_feature_radius} m, t {MUG.min_thickness} m")
         print(header)
         print("-" * len(header))
