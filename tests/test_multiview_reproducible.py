@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from scan2cage.ingest.loader import open_view_log
 from scan2cage.multiview.selection import select_views
@@ -19,13 +20,14 @@ from scan2cage.multiview.sfm import SfmOptions, reconstruct
 SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample"
 
 
-def test_two_reconstructions_of_the_same_views_give_the_same_points():
+@pytest.mark.parametrize("path", ["known_poses", "mapping"])
+def test_two_reconstructions_of_the_same_views_give_the_same_points(path):
     with open_view_log(SAMPLE / "mug_colour_ring24_table.mcap") as src:
         views, _ = select_views(src.views())
     views = views[::2]
-    options = SfmOptions(num_threads=2)
+    options = SfmOptions(num_threads=2, path=path)  # matching and mapping on 2 threads
     runs = [reconstruct(views, options) for _ in range(3)]
-    assert len(runs[0].points) > 100
+    assert runs[0].path == path and len(runs[0].points) > 100
     for other in runs[1:]:
         assert np.array_equal(other.points, runs[0].points)
         assert np.array_equal(other.track_view, runs[0].track_view)
