@@ -409,8 +409,9 @@ def _add_batch(sub) -> None:
     )
     p.add_argument("folder", type=Path, metavar="DIR", help="folder searched for *.mcap logs")
     p.add_argument("-o", "--output", required=True, type=Path, help="output directory")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes "
-                   "(default 1)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes, "
+                   "each on one thread, the longest logs first (default 1: one process "
+                   "whose libraries use every core)")
     p.add_argument("--dask-scheduler", metavar="ADDRESS", help="run on this dask.distributed "
                    "scheduler (e.g. tcp://host:8786) instead of local processes")
     _add_run_parameters(p)
