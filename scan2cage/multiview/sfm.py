@@ -63,9 +63,10 @@ class SfmOptions:
     path: str = "auto"
     max_pose_epipolar_px: float = 2.0  # "too noisy" threshold on the TF poses
     alignment_inlier_m: float = 0.02  # mapping path: camera-centre inlier threshold
-    #: matching and reconstruction threads; None: ``OMP_NUM_THREADS`` if set (a batch worker
-    #: sets 1), else every CPU. Feature extraction always runs on one: with more, COLMAP
-    #: numbers the images in the order they finish and the points differ from run to run.
+    #: feature-matching threads; None: ``OMP_NUM_THREADS`` if set (a batch worker sets 1),
+    #: else every CPU. Extraction and mapping always run on one: with more, COLMAP numbers
+    #: the images in the order they finish, and incremental mapping orders its points by
+    #: thread timing, so the points differed from run to run.
     num_threads: int | None = None
     seed: int = 0
 
@@ -166,6 +167,7 @@ def reconstruct(views: Sequence[CameraView], options: SfmOptions = SfmOptions())
                                                                           keypoints)
     report = {
         "path": path, "path_requested": options.path, "options": asdict(options),
+        "threads": {"extraction": 1, "matching": _threads(options), "mapping": 1},
         "pose_check": check, "overlap": overlap, "alignment": alignment,
         "views": len(views), "views_registered": len(np.unique(track_view)),
         "points": len(points), "observations": len(track_view),
@@ -202,9 +204,11 @@ def _colmap_camera(model: CameraModel, camera_id: int) -> pycolmap.Camera:
 
 
 def _threads(options: SfmOptions) -> int:
+    """Matching threads: the option, else OMP_NUM_THREADS's first number, else every CPU."""
     if options.num_threads is not None:
         return options.num_threads
-    return int(os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1)
+    first = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    return int(first) if first.isdigit() and int(first) > 0 else os.cpu_count() or 1
 
 
 def _extract(views: tuple[CameraView, ...], names: list[str], work: Path,
@@ -291,7 +295,7 @@ def _overlap_report(n_views: int, pairs: list[tuple[int, int]],
 
 def _mapper_options(options: SfmOptions) -> pycolmap.IncrementalPipelineOptions:
     mapper = pycolmap.IncrementalPipelineOptions()
-    mapper.num_threads = _threads(options)
+    mapper.num_threads = 1  # reproducible points (SfmOptions.num_threads)
     mapper.random_seed = options.seed
     mapper.ba_refine_focal_length = False
     mapper.ba_refine_principal_point = False
