@@ -149,35 +149,37 @@ def _clean_leftovers(objects: Path, name: str) -> None:
             shutil.rmtree(leftover, ignore_errors=True)
 
 
-def process_object(log: str, out_root: str, name: str, settings: dict[str, Any]) -> dict[str, Any]:
+def process_object(log: str, out_root: str, name: str, settings: dict[str, Any],
+                   fp: dict[str, str]) -> dict[str, Any]:
     """Compute one object unless its result is up to date (checked under its lock); its row.
 
-    The unit of work of a batch, for local processes and Dask workers alike.
+    The unit of work of a batch, for local processes and Dask workers alike; ``fp`` is the
+    log's fingerprint, taken once by the batch (hashing a large log is not free).
     """
     from scan2cage.app.pipeline import run_object
 
     root = Path(out_root)
     objects = root / "objects"
     with _object_lock(root, name):
-        fp = fingerprint(log, settings)
         if _up_to_date(objects / name / "result.json", fp):
             return _stored_row(root, name, "up to date")
         _clean_leftovers(objects, name)
-        doc = run_object(log, objects / name, settings, name=name)
+        doc = run_object(log, objects / name, settings, name=name, fp=fp)
     return _row(doc, name, "computed")
 
 
-def _crash_row(log: Path, root: Path, name: str, settings: dict[str, Any],
-               exc: BaseException) -> dict[str, Any]:
+def _crash_row(exc: BaseException, log: str, out_root: str, name: str,
+               settings: dict[str, Any], fp: dict[str, str]) -> dict[str, Any]:
     """A failure result for an object whose worker died (nothing of it was written)."""
     from scan2cage.app.object_report import write_object_report
     from scan2cage.app.pipeline import RESULT_SCHEMA
     from scan2cage.output import commit_dir
 
     doc = {"schema": RESULT_SCHEMA, "object": name, "log": str(log), "status": "failed",
-           "fingerprint": fingerprint(log, settings), "settings": settings,
+           "fingerprint": fp, "settings": settings,
            "error": {"type": type(exc).__name__, "message": f"the worker died: {exc}",
                      "expected": False}, "warnings": [], "files": []}
+    root = Path(out_root)
     objects = root / "objects"
     with _object_lock(root, name):
         objects.mkdir(parents=True, exist_ok=True)
@@ -223,18 +225,19 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
     (out / "objects").mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict[str, Any]] = {}
     todo = []
+    fps = {name: fingerprint(path, settings) for name, path in logs}
     for name, path in logs:
-        if _up_to_date(out / "objects" / name / "result.json", fingerprint(path, settings)):
+        if _up_to_date(out / "objects" / name / "result.json", fps[name]):
             rows[name] = _stored_row(out, name, "up to date")
         else:
             todo.append((name, path))
     todo.sort(key=lambda item: -expected_seconds(item[1], out / "objects" / item[0]
                                                  / "result.json"))
     bar = tqdm(total=len(todo), disable=not progress, unit="log", desc="batch")
-    args = {name: (str(path), str(out), name, settings) for name, path in todo}
+    args = {name: (str(path), str(out), name, settings, fps[name]) for name, path in todo}
     try:
         if dask_scheduler:
-            _dask(args, dask_scheduler, rows, bar, out)
+            _dask(args, dask_scheduler, rows, bar)
         elif jobs == 1 or len(todo) <= 1:
             for name in args:
                 rows[name] = process_object(*args[name])
@@ -244,7 +247,7 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
                                        initializer=_single_threaded)
             try:
                 futures = {pool.submit(process_object, *a): name for name, a in args.items()}
-                _collect(futures, rows, bar, out, args)
+                _collect(futures, rows, bar, args)
             except BaseException:  # Ctrl-C: drop what has not started, then stop
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
@@ -265,20 +268,19 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
     return BatchSummary(ordered, index, time.perf_counter() - t0, counts)
 
 
-def _collect(futures: dict[Future, str], rows: dict[str, dict[str, Any]], bar, out: Path,
+def _collect(futures: dict[Future, str], rows: dict[str, dict[str, Any]], bar,
              args: dict[str, tuple]) -> None:
     for future in as_completed(futures):
         name = futures[future]
         exc = future.exception()
         if isinstance(exc, KeyboardInterrupt):  # the worker was interrupted, not broken
             raise KeyboardInterrupt
-        rows[name] = future.result() if exc is None else _crash_row(
-            Path(args[name][0]), out, name, args[name][3], exc)
+        rows[name] = future.result() if exc is None else _crash_row(exc, *args[name])
         bar.update(1)
 
 
-def _dask(args: dict[str, tuple], address: str, rows: dict[str, dict[str, Any]], bar,
-          out: Path) -> None:
+def _dask(args: dict[str, tuple], address: str, rows: dict[str, dict[str, Any]],
+          bar) -> None:
     from distributed import Client
     from distributed import as_completed as dask_completed
 
@@ -290,8 +292,7 @@ def _dask(args: dict[str, tuple], address: str, rows: dict[str, dict[str, Any]],
             if future.status == "finished":
                 rows[name] = future.result()
             else:
-                rows[name] = _crash_row(Path(args[name][0]), out, name, args[name][3],
-                                        future.exception())
+                rows[name] = _crash_row(future.exception(), *args[name])
             bar.update(1)
 
 

@@ -450,8 +450,10 @@ def _audit_spatial_stage(truth, family: ShapeFamily, family_map: CageMap, bounds
 
 def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                settings: dict[str, Any], *, name: str | None = None,
-               progress: bool = False) -> dict[str, Any]:
+               progress: bool = False, fp: dict[str, str] | None = None) -> dict[str, Any]:
     """Run the pipeline on one log and write ``out_dir`` (replaced atomically); the result doc.
+
+    ``fp``: the log's fingerprint when the caller has already taken it (a batch does).
 
     Errors become a failure result (``status`` = ``failed``) with the error's type and
     message; KeyboardInterrupt leaves the previous ``out_dir`` untouched.
@@ -471,7 +473,8 @@ def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
         doc = run.doc
         doc.update({"schema": RESULT_SCHEMA, "scan2cage_version": scan2cage_version(),
                     "object": name or log_path.stem, "log": str(log_path),
-                    "fingerprint": fingerprint(log_path, settings), "settings": settings})
+                    "fingerprint": fp or fingerprint(log_path, settings),
+                    "settings": settings})
         try:
             _pipeline(log_path, run, settings)
             audit = doc.get("audit")
