@@ -11,7 +11,8 @@ decomposition, a test's hand-made cells); it relies only on this contract:
 * ``facet_cells[f] = (a, b)`` lists each pair of cells whose intersection
   has positive (η−1)-measure exactly once, with ``facet_vertices[f]`` the
   vertices of that intersection. Cells touching in a lower-dimensional face
-  share no facet (docs/design.md, 'One finger at a time').
+  share no facet; the table adds the pinches among those contacts
+  (``contacts.py``; docs/design.md, 'One finger at a time').
 """
 
 from __future__ import annotations

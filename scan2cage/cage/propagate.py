@@ -2,7 +2,8 @@
 
 d*(C) = min over edges (C, C′) of max(d*(C′), d(C ∩ C′)), from the collapsed
 vertices W_i^φ at 0 (the paper's step 4; docs/design.md, 'Collapsed is
-escaped' and 'One finger at a time'). Edges are one finger crossing one facet.
+escaped' and 'One finger at a time'). Edges are one finger crossing one facet
+(or one pinch contact, ``contacts.py``).
 An edge enters the edge heap keyed by max(d*(u), its cheap lower bound) and is
 solved only when that key is below every unfinished vertex's key — edges whose
 bound cannot improve their target are never solved (docs/design.md, 'Bounds
@@ -87,30 +88,19 @@ def neighbour(t, j, b, symmetric):
 
 @njit(cache=True)
 def _seed(graph, dstar, vheap):
-    """d* = 0 at every collapsed vertex and, for two fingers, at every pair of touching cells.
+    """d* = 0 at every collapsed vertex W_i^φ (all fingers in one cell).
 
-    Two fingers in cells that touch can meet where they touch and leave together; the
-    roadmap's one-finger edges cross shared facets only, so two free cells that meet
-    in a lower-dimensional face alone (a pinch between obstacle pieces touching at a
-    corner or an edge) would otherwise keep a formation straddling the pinch "caged"
-    (seen: two squares touching at a corner, fingers on either side of the corner,
-    claimed caged with d* = 1). Seeding more sources only lowers d*: sound. For φ > 2
-    pairwise touching cells need not share a point, and pinches remain open there.
+    Fingers in cells that only touch reach a collapsed vertex through the facets around
+    the contact or, at a pinch, through the contact itself (``contacts.py``), both
+    crossed as edges: no other source is needed.
     """
-    verts, ranks, dense, n_cells, binom, symmetric = graph[:6]
-    Dcc, W = graph[9], graph[11]
-    phi = verts.shape[1]
+    ranks, dense, n_cells, binom, symmetric = graph[1:6]
+    phi = graph[0].shape[1]
     t = np.zeros(phi, dtype=np.int64)
     for i in range(n_cells):
         t[:] = i
         v = index_of(t, symmetric, n_cells, binom, ranks, dense)
         if v >= 0:
-            dstar[v] = 0.0
-            heapq.heappush(vheap, (0.0, np.int64(v)))
-    if phi != 2:  # three cells can touch pairwise with no common point: not for φ > 2
-        return
-    for v in range(verts.shape[0]):
-        if dstar[v] != 0.0 and vertex_bound(verts[v], W, Dcc) <= 0.0:
             dstar[v] = 0.0
             heapq.heappush(vheap, (0.0, np.int64(v)))
 

@@ -196,6 +196,7 @@ def solve(
     scale = cx.scale
     tol = options.rel_tol * scale * scale
     table = pack_complex(cx)  # in input coordinates: the cage map locates points with it
+    timings["pack_s"] = time.perf_counter() - t0
     centre = cx.box.mean(axis=0)
     work = table.translated(-centre)  # the kernels' copy, centred (PolytopeTable.translated)
     fast = dispersion.is_pairwise and options.method != "osqp"
@@ -268,12 +269,13 @@ def solve(
         "cells": n,
         "cells_inside_outer": int(cx.inside_outer.sum()),
         "facets": cx.n_facets,
+        "pinch_contacts": table.n_contacts,
         "vertices_total": total,
         "vertices": len(verts),
         "vertices_pruned_by_ceiling": total - len(verts),
         "pruned": _pruned(n, phi, symmetric, total, len(verts), c, rejected, ceiling,
                           len(us), len(try_join)),
-        "edges_total": _edge_count(n, phi, cx.n_facets, symmetric),
+        "edges_total": _edge_count(n, phi, len(table.facet_cells), symmetric),
         "edges_queued": int(c[1]),
         "edges_skipped_by_bound": int(c[2]),
         "edges_solved": int(c[3]),
@@ -345,7 +347,8 @@ def _pruned(n: int, phi: int, symmetric: bool, total: int, alive: int, counters:
 
 
 def _edge_count(n: int, phi: int, m: int, symmetric: bool) -> int:
-    """One-finger edges of the full roadmap: (rest of the fingers) × facets."""
+    """One-finger edges of the full roadmap: (rest of the fingers) × crossings (facets and
+    pinch contacts)."""
     return vertex_count(n, phi - 1, symmetric) * m * (1 if symmetric else phi)
 
 

@@ -1,7 +1,8 @@
 """Cells and facets packed into flat arrays, the form the compiled kernels read.
 
-Polytope ids ``0 .. n_cells-1`` are cells; ``n_cells + f`` is facet ``f``.
-Each polytope keeps unit-normal inequalities ``A x <= b``, at most one
+Polytope ids ``0 .. n_cells-1`` are cells; ``n_cells + f`` is facet ``f``, and
+after the complex's facets come its pinch contacts (``contacts.py``), which the
+roadmap crosses like facets. Each polytope keeps unit-normal inequalities ``A x <= b``, at most one
 equality ``e · x = d`` (facets lie in a hyperplane), its vertices (for support
 functions) and a relative-interior point (a feasible start).
 """
@@ -13,6 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from scan2cage.cage.complex import CellComplex
+from scan2cage.cage.contacts import pinch_contacts
 from scan2cage.errors import InvalidGeometry
 from scan2cage.geometry.polytope import hull_inequalities
 
@@ -25,6 +27,7 @@ class PolytopeTable:
 
     dimension: int
     n_cells: int
+    n_contacts: int  # pinch contacts, the last rows of facet_cells
     h_off: np.ndarray  # (P+1,) int64 row offsets into A, b
     A: np.ndarray  # (R, η)
     b: np.ndarray  # (R,)
@@ -34,7 +37,7 @@ class PolytopeTable:
     v_off: np.ndarray  # (P+1,) int64 row offsets into V
     V: np.ndarray  # (Vtot, η)
     center: np.ndarray  # (P, η) relative-interior point
-    facet_cells: np.ndarray  # (m, 2) int64
+    facet_cells: np.ndarray  # (m, 2) int64: the complex's facets, then its pinch contacts
     cell_facet_off: np.ndarray  # (n+1,) int64 offsets into cell_facets
     cell_facets: np.ndarray  # facet ids incident to each cell
 
@@ -67,7 +70,7 @@ def _facet_inequalities(verts: np.ndarray, normal: np.ndarray) -> tuple[np.ndarr
 
 
 def pack_complex(cx: CellComplex) -> PolytopeTable:
-    """Pack ``cx``'s cells and facets; facet hyperplanes come from their two cells."""
+    """Pack ``cx``'s cells, facets and pinch contacts; facet hyperplanes come from their cells."""
     eta, n = cx.dimension, cx.n_cells
     rows_a: list[np.ndarray] = []
     rows_b: list[np.ndarray] = []
@@ -98,11 +101,21 @@ def pack_complex(cx: CellComplex) -> PolytopeTable:
         eq_n.append(normal)
         eq_d.append(offset)
         centers.append(fv.mean(axis=0))
+    contacts = pinch_contacts(cx)
+    for c in contacts:
+        rows_a.append(c.A)
+        rows_b.append(c.b)
+        verts.append(c.vertices)
+        has_eq.append(c.eq_normal is not None)
+        eq_n.append(np.zeros(eta) if c.eq_normal is None else c.eq_normal)
+        eq_d.append(c.eq_offset)
+        centers.append(c.vertices.mean(axis=0))
     h_off = np.zeros(len(rows_a) + 1, dtype=np.int64)
     h_off[1:] = np.cumsum([len(r) for r in rows_b])
     v_off = np.zeros(len(verts) + 1, dtype=np.int64)
     v_off[1:] = np.cumsum([len(v) for v in verts])
     fc = np.asarray(cx.facet_cells, dtype=np.int64).reshape(-1, 2)
+    fc = np.concatenate([fc, np.array([c.cells for c in contacts], dtype=np.int64).reshape(-1, 2)])
     incident = [[] for _ in range(n)]
     for f, (a, b) in enumerate(fc):
         incident[a].append(f)
@@ -113,6 +126,7 @@ def pack_complex(cx: CellComplex) -> PolytopeTable:
     return PolytopeTable(
         dimension=eta,
         n_cells=n,
+        n_contacts=len(contacts),
         h_off=h_off,
         A=np.ascontiguousarray(np.vstack(rows_a), dtype=float),
         b=np.ascontiguousarray(np.concatenate(rows_b), dtype=float),
