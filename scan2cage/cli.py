@@ -70,7 +70,8 @@ def _add_cage(sub) -> None:
         help="caging sets of a shape family given as files",
         description="Compute every caging set for the family {P : inner ⊆ P ⊆ outer}. "
         "2D bounds are GeoJSON (Polygon, MultiPolygon, Feature, FeatureCollection) or WKT "
-        "files; 3D bounds are meshes (PLY, OBJ, STL, OFF). Holes are filled. Dispersion "
+        "files; 3D bounds are meshes (PLY, OBJ, STL, OFF). Enclosed holes are filled (holes "
+        "open at a pinch point are kept). Dispersion "
         "values are in squared input length units.",
     )
     p.add_argument("--inner", required=True, type=Path, help="P⁻: space certainly occupied")

@@ -102,3 +102,39 @@ def test_edges_crossing_at_a_point_are_found():
     assert points == pytest.approx(np.zeros((1, 3)))
     apart = ConvexPolytope.from_points(down.vertices + np.array([0, 0, 0.01]))
     assert len(_contact_points(up, apart, 1e-9)) == 0
+
+
+WALLS = [box(0, 0, 4, 1), box(0, 3, 4, 4), box(0, 1, 1, 3), box(3, 1, 4, 2), box(2, 2, 3, 3)]
+"""A frame around a cavity that opens to the notch [3, 4] × [2, 3] only at the point (3, 2)."""
+
+
+def test_a_hole_open_at_a_pinch_is_not_filled():
+    """A finger gets into the cavity through the pinch, so it is free space, not object.
+    Filled, it made this formation 'caged' (d* = 10); the escape below stays at 9.61."""
+    from escape import _dispersion, _move_blocked
+
+    walls = shapely.union_all(WALLS)
+    assert len(walls.interiors) == 1  # one hole, touching the exterior ring at (3, 2)
+    start = np.array([[3.0, 2.25], [-0.1, 2.25]])
+    path = [start, [[3, 2.25], [0, 2.25]], [[3, 2], [0, 2]], [[3, 1], [0, 1]],
+            [[2, 1], [0, 0]], [[3, 1], [3, 0]], [[3, 1], [4, 0]], [[3, 2], [4, 2]],
+            [[4, 2], [4, 2]]]
+    path = [np.asarray(x, dtype=float) for x in path]
+    pieces = [ConvexPolytope.from_points(np.asarray(b.exterior.coords)[:-1]) for b in WALLS]
+    A = np.vstack([p.A for p in pieces])
+    bb = np.concatenate([p.b for p in pieces])
+    off = np.cumsum([0] + [len(p.b) for p in pieces]).astype(np.int64)
+    W = make_dispersion("pairwise", 2).weights
+    level = _dispersion(start, W)
+    for a, b in itertools.pairwise(path):
+        assert not _move_blocked(a, b, A, bb, off), (a, b)  # both fingers stay outside
+        assert _dispersion(b, W) <= level + 1e-12  # convex along the move: the ends suffice
+    q = solve(build_complex(family_from_polygons(walls)), make_dispersion("pairwise", 2)
+              ).query(start)
+    assert q.valid and not q.caging and q.max_dispersion <= level
+
+
+def test_the_open_cavity_matches_the_reference():
+    cx = build_complex(family_from_polygons(shapely.union_all(WALLS)))
+    cm = _assert_equals_reference(cx, 2)
+    assert cm.stats["pinch_contacts"] >= 1

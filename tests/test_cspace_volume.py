@@ -348,3 +348,25 @@ def test_sample_depth_mug_with_ten_millimetre_fingers():
     dist = scene.compute_signed_distance(o3c.Tensor(pts)).numpy()
     slack = gen["assumptions"]["surface_tolerance_m"] + 1e-6
     assert np.all(dist <= R + slack), float(dist.max())
+
+
+def test_a_void_open_through_an_edge_is_not_filled():
+    """A hollow cube whose void reaches the outside only through one edge (the shell's edge
+    column is missing, its two face neighbours are not): a finger passes there, so the
+    void is free space. With 6-connected free space it was filled as closed."""
+    g = Grid.covering((0, 0, 0, 0.1, 0.1, 0.1), 0.01)
+    inner = np.zeros(g.shape, bool)
+    inner[2:8, 2:8, 2:8] = True
+    inner[3:7, 3:7, 3:7] = False  # the void
+    inner[7, 7, 3:7] = False  # the void's corner column (6, 6, z) meets (7, 7, z) by an edge
+    b = Bounds(3, (0, 0, 0, 0.1, 0.1, 0.1), GridSet(g, inner), GridSet(g, inner.copy()),
+               SensorAssumptions(voxel_size=0.01), np.zeros((0, 3)))
+    c = dilate_volume_bounds(b, 0.002)  # under a voxel: C⁻ is P⁻'s voxels
+    pad = round((g.origin[0] - c.inner.grid.origin[0]) / 0.01)
+    void = c.inner.mask[pad + 3: pad + 7, pad + 3: pad + 7, pad + 3: pad + 7]
+    assert not void.any()
+    closed = inner.copy()
+    closed[7, 7, 3:7] = True
+    c = dilate_volume_bounds(Bounds(3, b.roi, GridSet(g, closed), GridSet(g, closed.copy()),
+                                    b.assumptions, b.points), 0.002)
+    assert c.inner.mask[pad + 3: pad + 7, pad + 3: pad + 7, pad + 3: pad + 7].all()

@@ -119,14 +119,38 @@ def check_polygonal(geoms: list[BaseGeometry], where: str) -> BaseGeometry:
 
 
 def fill_holes(geom: BaseGeometry) -> BaseGeometry:
-    """The geometry with every hole filled (a finger in a hole can never be placed there).
+    """The geometry with every enclosed hole filled (a finger outside can never get in).
+
+    A hole whose ring touches the exterior ring, directly or through holes touching each
+    other, is open at a pinch: a finger passes through the touching point (touching the
+    object is allowed), so it is kept (docs/design.md, 'One finger at a time').
 
     >>> ring = Polygon([(0, 0), (4, 0), (4, 4), (0, 4)], [[(1, 1), (3, 1), (3, 3), (1, 3)]])
     >>> fill_holes(ring).area
     16.0
+    >>> pinched = Polygon([(0, 0), (4, 0), (4, 2), (3, 2), (3, 3), (4, 3), (4, 4), (0, 4)],
+    ...                   [[(1, 1), (3, 1), (3, 2), (2, 2), (2, 3), (1, 3)]])  # touch at (3, 2)
+    >>> pinched.is_valid, fill_holes(pinched).area == pinched.area
+    (True, True)
     """
-    polys = [Polygon(p.exterior) for p in shapely.get_parts(geom) if isinstance(p, Polygon)]
+    polys = [_fill_enclosed(p) for p in shapely.get_parts(geom) if isinstance(p, Polygon)]
     return shapely.union_all(polys)
+
+
+def _fill_enclosed(poly: Polygon) -> Polygon:
+    """``poly`` without its enclosed holes (see ``fill_holes``)."""
+    holes = list(poly.interiors)
+    if not holes:
+        return poly
+    tree = shapely.STRtree(holes)
+    stack = [int(i) for i in tree.query(poly.exterior, predicate="intersects")]
+    opened = set(stack)
+    while stack:
+        for j in tree.query(holes[stack.pop()], predicate="intersects"):
+            if int(j) not in opened:
+                opened.add(int(j))
+                stack.append(int(j))
+    return Polygon(poly.exterior, [holes[i] for i in sorted(opened)])
 
 
 def polygon_to_geojson(geom: BaseGeometry) -> dict:

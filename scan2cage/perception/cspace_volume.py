@@ -339,7 +339,9 @@ def dilate_volume_bounds(bounds: Bounds, radius: float,
     c_minus |= inner
     with_surface = int(c_minus.sum())
     if fill_voids:
-        c_minus = ndimage.binary_fill_holes(c_minus)
+        # a void of C⁻ reached through an edge or a corner is open at a pinch (a finger
+        # passes there): only voids closed to 26-connected free space are filled
+        c_minus = ndimage.binary_fill_holes(c_minus, structure=np.ones((3, 3, 3), bool))
         c_plus = ndimage.binary_fill_holes(c_plus)
     c_plus, grown = well_composed(c_plus, grow=True)
     c_minus, removed = well_composed(c_minus, grow=False)
