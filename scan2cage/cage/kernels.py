@@ -17,26 +17,43 @@ the inverse of the Gram matrix M Mᵀ, so projecting onto the face's affine
 hull, its multipliers and its projector are a few small matrix products. All
 scratch lives in a per-element workspace: the inner loops allocate nothing.
 
-``tab`` is the tuple ``table_arrays(PolytopeTable)``.
+``tab`` is ``table_arrays(PolytopeTable)``, a :class:`PolytopeArrays`.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from scan2cage.cage.table import PolytopeTable
 
-__all__ = ["pairwise_batch", "pairwise_element", "project", "table_arrays"]
+__all__ = ["PolytopeArrays", "pairwise_batch", "pairwise_element", "project", "table_arrays"]
 
 _MAX_REFINE = 64
 # certified lower bounds are cut by this relative margin to absorb floating-point rounding
 LB_ROUNDING = 1e-12
 
 
-def table_arrays(t: PolytopeTable) -> tuple:
-    """The arrays of ``t`` in the order the kernels unpack them."""
-    return (t.h_off, t.A, t.b, t.has_eq, t.eq_normal, t.eq_offset, t.v_off, t.V, t.center)
+class PolytopeArrays(NamedTuple):
+    """The arrays of a :class:`PolytopeTable` the compiled kernels read (see there)."""
+
+    h_off: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    has_eq: np.ndarray
+    eq_normal: np.ndarray
+    eq_offset: np.ndarray
+    v_off: np.ndarray
+    V: np.ndarray
+    center: np.ndarray
+
+
+def table_arrays(t: PolytopeTable) -> PolytopeArrays:
+    """The arrays of ``t`` the kernels read."""
+    return PolytopeArrays(t.h_off, t.A, t.b, t.has_eq, t.eq_normal, t.eq_offset, t.v_off, t.V,
+                          t.center)
 
 
 @njit(cache=True)
@@ -149,7 +166,8 @@ def _project_active(c, p, tab, x, M, r, act, Gi, y, lam, res, G):
     iteration cap is hit (degenerate input), which the caller's certified
     bound absorbs.
     """
-    h_off, A, b, has_eq, eq_normal, eq_offset, _v_off, _V, center = tab
+    h_off, A, b, center = tab.h_off, tab.A, tab.b, tab.center
+    has_eq, eq_normal, eq_offset = tab.has_eq, tab.eq_normal, tab.eq_offset
     eta = c.shape[0]
     for k in range(eta):
         x[k] = center[p, k]
@@ -235,7 +253,7 @@ def project(c, p, tab, x, M):
 @njit(cache=True)
 def _support(p, direction, tab):
     """σ_p(direction) = max over the vertices of polytope p of direction · v."""
-    v_off, V = tab[6], tab[7]
+    v_off, V = tab.v_off, tab.V
     best = -np.inf
     for i in range(v_off[p], v_off[p + 1]):
         s = 0.0
@@ -270,7 +288,7 @@ def _minimise(elem, tab, c, X):
     multiplier reaches zero), like a primal active-set QP. Writes the final
     projections into X and returns c.
     """
-    h_off, A, b = tab[0], tab[1], tab[2]
+    h_off, A, b = tab.h_off, tab.A, tab.b
     phi = elem.shape[0]
     eta = c.shape[0]
     Ms = np.zeros((phi, eta, eta))
@@ -398,7 +416,7 @@ def pairwise_element(elem, tab, atol, rtol, X_out):
     from the best point until the certificate closes or the budget ends.
     """
     phi = elem.shape[0]
-    center = tab[8]
+    center = tab.center
     eta = center.shape[1]
     c = np.zeros(eta)
     for j in range(phi):

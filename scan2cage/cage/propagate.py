@@ -12,26 +12,62 @@ solved and hands them out as a batch, ``relax`` takes their certified lower
 bounds, so any QP backend can drive it; ``run_pairwise`` drives it with the
 compiled pairwise kernel without leaving compiled code.
 
-``graph`` = (verts, ranks, dense, n_cells, binom, symmetric, cf_off,
-cell_facets, facet_cells, Dcc, Dfc, W, ceiling).
+``graph`` is a :class:`Roadmap`; ``counters`` an int64 array indexed by the
+``SETTLED`` … ``CEILING`` constants below.
 """
 
 from __future__ import annotations
 
 import heapq
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 from numba.typed import List
 
-from scan2cage.cage.kernels import pairwise_element
+from scan2cage.cage.kernels import PolytopeArrays, pairwise_element
 from scan2cage.cage.roadmap import index_of
 
-__all__ = ["N_COUNTERS", "Search", "advance", "new_search", "relax", "run_pairwise",
-           "vertex_bound"]
+__all__ = [
+    "CEILING",
+    "N_COUNTERS",
+    "PRUNED_TARGET",
+    "QUEUED",
+    "SETTLED",
+    "SKIPPED",
+    "SOLVED",
+    "Roadmap",
+    "Search",
+    "advance",
+    "new_search",
+    "relax",
+    "run_pairwise",
+    "vertex_bound",
+]
 
 BATCH = 256
+# counters: vertices settled, edges queued, edges skipped by their bound (ceiling included),
+# edges solved, edges to pruned vertices, edges skipped because their bound reaches the ceiling
+SETTLED, QUEUED, SKIPPED, SOLVED, PRUNED_TARGET, CEILING = range(6)
 N_COUNTERS = 6
+
+
+class Roadmap(NamedTuple):
+    """The implicit roadmap the search walks (``roadmap.py`` for the vertex ranks)."""
+
+    verts: np.ndarray  # (N, φ) alive vertices, sorted by rank
+    ranks: np.ndarray  # (N,)
+    dense: bool  # no vertex pruned: a rank is an index
+    n_cells: int
+    binom: np.ndarray  # binomial_table(n_cells, φ)
+    symmetric: bool  # vertices are multisets
+    cf_off: np.ndarray  # (n+1,) offsets into cell_facets
+    cell_facets: np.ndarray  # crossings (facets, pinch contacts) incident to each cell
+    facet_cells: np.ndarray  # (m, 2) the two cells of each crossing
+    Dcc: np.ndarray  # (n, n) certified squared cell–cell distances
+    Dfc: np.ndarray  # (m, n) certified squared crossing–cell distances
+    W: np.ndarray  # (φ, φ) dispersion weights
+    ceiling: float
 
 
 @njit(cache=True)
@@ -94,8 +130,9 @@ def _seed(graph, dstar, vheap):
     the contact or, at a pinch, through the contact itself (``contacts.py``), both
     crossed as edges: no other source is needed.
     """
-    ranks, dense, n_cells, binom, symmetric = graph[1:6]
-    phi = graph[0].shape[1]
+    ranks, dense, n_cells, binom, symmetric = (graph.ranks, graph.dense, graph.n_cells,
+                                              graph.binom, graph.symmetric)
+    phi = graph.verts.shape[1]
     t = np.zeros(phi, dtype=np.int64)
     for i in range(n_cells):
         t[:] = i
@@ -107,9 +144,11 @@ def _seed(graph, dstar, vheap):
 
 @njit(cache=True)
 def _expand(v, graph, dstar, final, eheap, lazy, counters):
-    verts, ranks, dense, n_cells, binom, symmetric, cf_off, cell_facets, facet_cells = graph[:9]
-    Dcc, Dfc, W, ceiling = graph[9], graph[10], graph[11], graph[12]
-    t = verts[v]
+    ranks, dense, n_cells, binom, symmetric = (graph.ranks, graph.dense, graph.n_cells,
+                                              graph.binom, graph.symmetric)
+    cf_off, cell_facets, facet_cells = graph.cf_off, graph.cell_facets, graph.facet_cells
+    Dcc, Dfc, W, ceiling = graph.Dcc, graph.Dfc, graph.W, graph.ceiling
+    t = graph.verts[v]
     phi = t.shape[0]
     for j in range(phi):
         if symmetric and j > 0 and t[j] == t[j - 1]:
@@ -120,7 +159,7 @@ def _expand(v, graph, dstar, final, eheap, lazy, counters):
             b = facet_cells[f, 0] if facet_cells[f, 1] == a else facet_cells[f, 1]
             w = index_of(neighbour(t, j, b, symmetric), symmetric, n_cells, binom, ranks, dense)
             if w < 0:
-                counters[4] += 1  # the target was pruned: its bound reaches the ceiling
+                counters[PRUNED_TARGET] += 1  # the target was pruned: its bound reaches the ceiling
                 continue
             if final[w]:
                 continue
@@ -128,23 +167,21 @@ def _expand(v, graph, dstar, final, eheap, lazy, counters):
             if lazy:
                 key = max(key, _edge_bound(t, j, f, W, Dcc, Dfc))
             if key >= dstar[w] or key >= ceiling:
-                counters[2] += 1
+                counters[SKIPPED] += 1
                 if key >= ceiling:
-                    counters[5] += 1
+                    counters[CEILING] += 1
                 continue
             heapq.heappush(eheap, (key, np.int64(v), np.int64(j), np.int64(f), np.int64(w)))
-            counters[1] += 1
+            counters[QUEUED] += 1
 
 
 @njit(cache=True)
 def advance(graph, dstar, final, vheap, eheap, lazy, counters, b_key, b_u, b_w, b_elem):
     """Run the search until edges need values; return how many were put in the batch (0 = done).
 
-    counters: [vertices settled, edges queued, edges skipped by bound (ceiling included),
-    edges solved, edges to pruned vertices, edges skipped because their bound reaches the
-    ceiling] (``N_COUNTERS``).
+    ``counters`` are indexed by ``SETTLED`` … ``CEILING`` (module constants).
     """
-    verts, n_cells = graph[0], graph[3]
+    verts, n_cells = graph.verts, graph.n_cells
     cap = b_key.shape[0]
     while True:
         vk = vheap[0][0] if len(vheap) > 0 else np.inf
@@ -156,14 +193,14 @@ def advance(graph, dstar, final, vheap, eheap, lazy, counters, b_key, b_u, b_w, 
             if final[v] or key > dstar[v]:
                 continue
             final[v] = True
-            counters[0] += 1
+            counters[SETTLED] += 1
             _expand(v, graph, dstar, final, eheap, lazy, counters)
             continue
         n = 0
         while len(eheap) > 0 and eheap[0][0] < vk and n < cap:
             key, u, j, f, w = heapq.heappop(eheap)
             if final[w] or key >= dstar[w]:
-                counters[2] += 1
+                counters[SKIPPED] += 1
                 continue
             b_key[n] = key
             b_u[n] = u
@@ -172,14 +209,14 @@ def advance(graph, dstar, final, vheap, eheap, lazy, counters, b_key, b_u, b_w, 
             b_elem[n, j] = n_cells + f
             n += 1
         if n > 0:
-            counters[3] += n
+            counters[SOLVED] += n
             return n
 
 
 @njit(cache=True)
 def relax(graph, dstar, final, vheap, n, b_key, b_w, lb):
     """Offer max(key, certified lower bound) of each solved edge to its target vertex."""
-    ceiling = graph[12]
+    ceiling = graph.ceiling
     for i in range(n):
         w = b_w[i]
         cand = max(b_key[i], lb[i])
@@ -191,8 +228,8 @@ def relax(graph, dstar, final, vheap, n, b_key, b_w, lb):
 @njit(cache=True)
 def run_pairwise(graph, tab, atol, rtol, dstar, final, vheap, eheap, lazy, counters):
     """The whole search with the compiled pairwise kernel solving every batch."""
-    phi = graph[0].shape[1]
-    eta = tab[8].shape[1]
+    phi = graph.verts.shape[1]
+    eta = tab.center.shape[1]
     b_key = np.empty(BATCH)
     b_u = np.empty(BATCH, dtype=np.int64)
     b_w = np.empty(BATCH, dtype=np.int64)
@@ -211,8 +248,8 @@ def run_pairwise(graph, tab, atol, rtol, dstar, final, vheap, eheap, lazy, count
 class Search:
     """State of one propagation: d*, settled flags, heaps and counters."""
 
-    def __init__(self, graph: tuple, lazy: bool) -> None:
-        n_vertices = graph[0].shape[0]
+    def __init__(self, graph: Roadmap, lazy: bool) -> None:
+        n_vertices = graph.verts.shape[0]
         self.graph = graph
         self.lazy = lazy
         self.dstar = np.full(n_vertices, np.inf)
@@ -223,7 +260,7 @@ class Search:
 
     def run(self, solve_lower_bounds) -> None:
         """Drive the search with ``solve_lower_bounds(elems (N, φ)) -> lower bounds (N,)``."""
-        phi = self.graph[0].shape[1]
+        phi = self.graph.verts.shape[1]
         b_key = np.empty(BATCH)
         b_u = np.empty(BATCH, dtype=np.int64)
         b_w = np.empty(BATCH, dtype=np.int64)
@@ -236,11 +273,11 @@ class Search:
             lb = np.asarray(solve_lower_bounds(b_elem[:n].copy()), dtype=float)
             relax(self.graph, self.dstar, self.final, self.vheap, n, b_key, b_w, lb)
 
-    def run_pairwise(self, tab: tuple, atol: float, rtol: float) -> None:
+    def run_pairwise(self, tab: PolytopeArrays, atol: float, rtol: float) -> None:
         run_pairwise(self.graph, tab, atol, rtol, self.dstar, self.final, self.vheap, self.eheap,
                      self.lazy, self.counters)
 
 
-def new_search(graph: tuple, lazy: bool = True) -> Search:
+def new_search(graph: Roadmap, lazy: bool = True) -> Search:
     """A search seeded at the collapsed vertices (d* = 0)."""
     return Search(graph, lazy)

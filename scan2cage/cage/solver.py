@@ -27,7 +27,18 @@ from scan2cage.cage.complex import CellComplex
 from scan2cage.cage.dispersion import Dispersion
 from scan2cage.cage.kernels import pairwise_batch, table_arrays
 from scan2cage.cage.osqp_qp import OsqpBackend
-from scan2cage.cage.propagate import neighbour, new_search, vertex_bound
+from scan2cage.cage.propagate import (
+    CEILING,
+    PRUNED_TARGET,
+    QUEUED,
+    SETTLED,
+    SKIPPED,
+    SOLVED,
+    Roadmap,
+    neighbour,
+    new_search,
+    vertex_bound,
+)
 from scan2cage.cage.roadmap import binomial_table, enumerate_vertices, index_of, vertex_count
 from scan2cage.cage.table import PolytopeTable, pack_complex
 from scan2cage.errors import InvalidInput
@@ -72,7 +83,7 @@ class _Elements:
         self.count += n
         if self.fast:
             lb, ub = np.empty(n), np.empty(n)
-            X = np.empty((n, phi, self.tab[8].shape[1]))
+            X = np.empty((n, phi, self.tab.center.shape[1]))
             pairwise_batch(elems, self.tab, self.atol, self.rtol, lb, ub, X)
             return lb, ub, X
         fallback = _cheap_bounds(elems, self.n_cells, self.W, self.Dcc, self.Dfc)
@@ -141,7 +152,9 @@ def _vertex_bounds(verts, W, Dcc):
 @njit(cache=True)
 def _caging_edges(graph, caging):
     """Edges (u, w, element) between caging vertices, u < w, one finger crossing one facet."""
-    verts, ranks, dense, n_cells, binom, symmetric, cf_off, cell_facets, facet_cells = graph[:9]
+    verts, ranks, dense, n_cells, binom, symmetric = (graph.verts, graph.ranks, graph.dense,
+                                                     graph.n_cells, graph.binom, graph.symmetric)
+    cf_off, cell_facets, facet_cells = graph.cf_off, graph.cell_facets, graph.facet_cells
     phi = verts.shape[1]
     us, ws, elems = [], [], []
     for u in range(verts.shape[0]):
@@ -210,8 +223,8 @@ def solve(
     total = vertex_count(n, phi, symmetric)
     dense = len(verts) == total
     binom = binomial_table(n, phi)
-    graph = (verts, ranks, dense, n, binom, symmetric, table.cell_facet_off, table.cell_facets,
-             table.facet_cells, Dcc, Dfc, W, ceil)
+    graph = Roadmap(verts, ranks, dense, n, binom, symmetric, table.cell_facet_off,
+                    table.cell_facets, table.facet_cells, Dcc, Dfc, W, ceil)
     timings["vertices_s"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
@@ -219,7 +232,7 @@ def solve(
     search = new_search(graph, lazy=options.lazy)
     if fast:
         search.run_pairwise(elements.tab, elements.atol, elements.rtol)
-        elements.count += int(search.counters[3])
+        elements.count += int(search.counters[SOLVED])
     else:
         search.run(elements.lower_bounds)
     dstar = search.dstar
@@ -276,10 +289,10 @@ def solve(
         "pruned": _pruned(n, phi, symmetric, total, len(verts), c, rejected, ceiling,
                           len(us), len(try_join)),
         "edges_total": _edge_count(n, phi, len(table.facet_cells), symmetric),
-        "edges_queued": int(c[1]),
-        "edges_skipped_by_bound": int(c[2]),
-        "edges_solved": int(c[3]),
-        "vertices_settled": int(c[0]),
+        "edges_queued": int(c[QUEUED]),
+        "edges_skipped_by_bound": int(c[SKIPPED]),
+        "edges_solved": int(c[SOLVED]),
+        "vertices_settled": int(c[SETTLED]),
         "caging_vertex_candidates": len(candidates),
         "caging_vertices": len(caging_ids),
         "qp_solved": elements.count + len(Dcc) * (len(Dcc) - 1) // 2
@@ -337,9 +350,9 @@ def _pruned(n: int, phi: int, symmetric: bool, total: int, alive: int, counters:
         "vertices": {"symmetry": ordered - total if symmetric else 0,
                      "ceiling": total - alive,
                      "ceiling_applied": ceiling is not None},
-        "edges": {"pruned_target": int(counters[4]),
-                  "lower_bound": int(counters[2]),
-                  "ceiling": int(counters[5])},
+        "edges": {"pruned_target": int(counters[PRUNED_TARGET]),
+                  "lower_bound": int(counters[SKIPPED]),
+                  "ceiling": int(counters[CEILING])},
         "not_caging": rejected,
         "caging_edges": {"total": caging_edges,
                          "settled_by_bound": caging_edges - caging_edges_solved},
