@@ -69,7 +69,7 @@ def test_tilt_limits_3d_exclude_only_impossible_balls():
     r = b.ranges
     free = np.where(np.isfinite(r), r - eps, np.nan)
     face = face_maps(b.directions, np.isfinite(free), b.image_shape)[0]
-    w, h = int(face.params[13]), int(face.params[14])
+    w, h = face.grid.width, face.grid.height
     _, rep = volume._segment_maps(w, h, face.col, face.row, face.rays, free)
     steps = np.array([1, 2, 4, 8])
     gamma = tilt_limits_3d(b.directions, r, free, face.rays, face.col, face.row, rep, eps,

@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
-__all__ = ["SINGLE_FACE_HALF_ANGLE", "FaceMap", "build_table", "face_maps", "round_f32",
+__all__ = ["SINGLE_FACE_HALF_ANGLE", "FaceGrid", "FaceMap", "build_table", "face_maps", "round_f32",
            "square_query"]
 
 SINGLE_FACE_HALF_ANGLE = math.radians(60.0)
@@ -31,18 +32,33 @@ _MAX_CELLS = 4096  # per side
 LEVELS = 8  # blocks of 1 .. 128 cells
 
 
-@dataclass(frozen=True)
-class FaceMap:
-    """One projection plane of a frame and the cells of its rays.
+class FaceGrid(NamedTuple):
+    """The cell grid of one projection plane, as the compiled passes read it.
 
-    ``params`` = (axis xyz, e1 xyz, e2 xyz, x0, y0, dx, dy, width, height):
-    cell (row j, column i) holds the directions whose projection lies in
-    [x0 + i·dx, x0 + (i+1)·dx] × [y0 + j·dy, y0 + (j+1)·dy]. ``rays`` are the
-    indices of the frame's rays on this face, ``col``/``row`` their cells and
-    ``g`` their projections.
+    A direction d projects to (d·e1, d·e2) / (d·axis); cell (row j, column i) holds the
+    directions whose projection lies in [x0 + i·dx, x0 + (i+1)·dx] × [y0 + j·dy, y0 + (j+1)·dy].
     """
 
-    params: np.ndarray
+    axis: np.ndarray  # (3,) unit normal of the plane
+    e1: np.ndarray  # (3,) the plane's first axis
+    e2: np.ndarray  # (3,) its second axis
+    x0: float
+    y0: float
+    dx: float
+    dy: float
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class FaceMap:
+    """One projection plane of a frame (its ``grid``) and the cells of its rays.
+
+    ``rays`` are the indices of the frame's rays on this face, ``col``/``row`` their cells
+    and ``g`` their projections.
+    """
+
+    grid: FaceGrid
     rays: np.ndarray
     col: np.ndarray
     row: np.ndarray
@@ -50,7 +66,7 @@ class FaceMap:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return int(self.params[14]), int(self.params[13])
+        return self.grid.height, self.grid.width
 
 
 def round_f32(values: np.ndarray, *, down: bool) -> np.ndarray:
@@ -96,8 +112,9 @@ def _make_face(axis, e1, e2, g, rays, dx, dy, ref) -> FaceMap:
         size = np.ceil((hi - lo) / np.array([dx, dy])).astype(int) + 1
     col = np.floor((g[:, 0] - lo[0]) / dx).astype(np.int64)
     row = np.floor((g[:, 1] - lo[1]) / dy).astype(np.int64)
-    params = np.concatenate([axis, e1, e2, [lo[0], lo[1], dx, dy, size[0], size[1]]])
-    return FaceMap(params=params, rays=rays, col=col, row=row, g=g)
+    grid = FaceGrid(np.asarray(axis, float), np.asarray(e1, float), np.asarray(e2, float),
+                    float(lo[0]), float(lo[1]), float(dx), float(dy), int(size[0]), int(size[1]))
+    return FaceMap(grid=grid, rays=rays, col=col, row=row, g=g)
 
 
 def face_maps(directions: np.ndarray, use: np.ndarray,

@@ -89,7 +89,7 @@ def _check_bundle(b: RayBundle) -> None:
 
 
 @numba.njit(cache=True)
-def _free_pass(covered, g0, v, o, rho_p, params, seg, rep, dirs, free_len):
+def _free_pass(covered, g0, v, o, rho_p, face, seg, rep, dirs, free_len):
     """Rule out voxel centres within rho_p of a free segment.
 
     Window test: a cell fully inside the square window (all its directions
@@ -98,11 +98,11 @@ def _free_pass(covered, g0, v, o, rho_p, params, seg, rep, dirs, free_len):
     around the centre's projection.
     """
     nx, ny, nz = covered.shape
-    ax0, ax1, ax2 = params[0], params[1], params[2]
-    a0, a1, a2 = params[3], params[4], params[5]
-    b0, b1, b2 = params[6], params[7], params[8]
-    x0, y0, dx, dy = params[9], params[10], params[11], params[12]
-    width, height = int(params[13]), int(params[14])
+    ax0, ax1, ax2 = face.axis[0], face.axis[1], face.axis[2]
+    a0, a1, a2 = face.e1[0], face.e1[1], face.e1[2]
+    b0, b1, b2 = face.e2[0], face.e2[1], face.e2[2]
+    x0, y0, dx, dy = face.x0, face.y0, face.dx, face.dy
+    width, height = face.width, face.height
     for i in range(nx):
         px = g0[0] + (i + 0.5) * v - o[0]
         for j in range(ny):
@@ -180,14 +180,14 @@ def _end_pass(covered, g0, v, o, dirs, free_len, rho_p):
 
 
 @numba.njit(cache=True)
-def _occupied_pass(occupied, g0, v, o, params, near, far):
+def _occupied_pass(occupied, g0, v, o, face, near, far):
     """Mark voxels whose footprint cells all certify their distance range as inside P."""
     nx, ny, nz = occupied.shape
-    ax0, ax1, ax2 = params[0], params[1], params[2]
-    a0, a1, a2 = params[3], params[4], params[5]
-    b0, b1, b2 = params[6], params[7], params[8]
-    x0, y0, dx, dy = params[9], params[10], params[11], params[12]
-    width, height = int(params[13]), int(params[14])
+    ax0, ax1, ax2 = face.axis[0], face.axis[1], face.axis[2]
+    a0, a1, a2 = face.e1[0], face.e1[1], face.e1[2]
+    b0, b1, b2 = face.e2[0], face.e2[1], face.e2[2]
+    x0, y0, dx, dy = face.x0, face.y0, face.dx, face.dy
+    width, height = face.width, face.height
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
@@ -261,7 +261,7 @@ def _segment_maps(width, height, col, row, rays, free_len):
 
 
 @numba.njit(cache=True)
-def _band_maps(params, g, slot, lams, cos_g, sin_g, radius, shrink):
+def _band_maps(face, g, slot, lams, cos_g, sin_g, radius, shrink):
     """Per cell, the longest depth band valid for every direction through it.
 
     Candidates are the rays (with tilt limits) of the cell, then, if none of
@@ -270,8 +270,8 @@ def _band_maps(params, g, slot, lams, cos_g, sin_g, radius, shrink):
     upper bound of the angle).
     ``slot`` (H, W, k) lists up to k candidate ray positions per cell (-1: none).
     """
-    x0, y0, dx, dy = params[9], params[10], params[11], params[12]
-    width, height = int(params[13]), int(params[14])
+    x0, y0, dx, dy = face.x0, face.y0, face.dx, face.dy
+    width, height = face.width, face.height
     near = np.full((height, width), np.inf)
     far = np.full((height, width), -np.inf)
     for j in range(height):
@@ -304,18 +304,18 @@ def _band_maps(params, g, slot, lams, cos_g, sin_g, radius, shrink):
 
 
 @numba.njit(cache=True)
-def _seen_through_pass(occupied, flagged, g0, v, o, params, slot, rays, dirs, free_len):
+def _seen_through_pass(occupied, flagged, g0, v, o, face, slot, rays, dirs, free_len):
     """Flag occupied voxels that a free segment of this frame passes through (a contradiction).
 
     Candidate rays are those kept in the cells of the voxel's footprint
     (``slot`` holds positions into ``rays``); the segment is clipped to the
     voxel box (slab test). Best effort: it only checks the voxels occupied so far.
     """
-    ax0, ax1, ax2 = params[0], params[1], params[2]
-    a0, a1, a2 = params[3], params[4], params[5]
-    b0, b1, b2 = params[6], params[7], params[8]
-    x0, y0, dx, dy = params[9], params[10], params[11], params[12]
-    width, height = int(params[13]), int(params[14])
+    ax0, ax1, ax2 = face.axis[0], face.axis[1], face.axis[2]
+    a0, a1, a2 = face.e1[0], face.e1[1], face.e1[2]
+    b0, b1, b2 = face.e2[0], face.e2[1], face.e2[2]
+    x0, y0, dx, dy = face.x0, face.y0, face.dx, face.dy
+    width, height = face.width, face.height
     idx = np.argwhere(occupied)
     for m in range(idx.shape[0]):
         i, j, k = idx[m, 0], idx[m, 1], idx[m, 2]
@@ -494,7 +494,7 @@ class VolumeCarver:
     def _add_face(self, face: FaceMap, o, dirs, r, eps, free, near_roi, rho_p, shrink) -> None:
         a = self.a
         t0 = time.perf_counter()
-        width, height = int(face.params[13]), int(face.params[14])
+        width, height = face.grid.width, face.grid.height
         big_r = a.min_thickness / 2
         todo = near_roi[face.rays]
         seg, rep = _segment_maps(width, height, face.col, face.row, face.rays, free)
@@ -502,31 +502,31 @@ class VolumeCarver:
         sel = np.flatnonzero(todo)
         if len(sel) and big_r - shrink > 0:
             rays = face.rays[sel]
-            footprint = float(np.median(r[rays])) * max(face.params[11], face.params[12])
+            footprint = float(np.median(r[rays])) * max(face.grid.dx, face.grid.dy)
             steps = np.array(sorted({*_NEAR_STEPS, *(max(1, round(f * big_r / footprint))
                                                     for f in _FAR_STEPS)}))
             gamma = tilt_limits_3d(dirs, r, free, rays, face.col[sel], face.row[sel], rep,
                                    eps[rays], big_r, steps, _SECTORS, _PIECES)
             lams = r[rays][:, None] + eps[rays][:, None] * np.linspace(-1.0, 1.0, _PIECES + 1)
             slot = _slots(width, height, face.col[sel], face.row[sel], 2)
-            near, far = _band_maps(face.params, face.g[sel], slot, lams, np.cos(gamma),
+            near, far = _band_maps(face.grid, face.g[sel], slot, lams, np.cos(gamma),
                                    np.sin(gamma), big_r, shrink)
             self.counts["bands"] += int(np.isfinite(far).sum())
         seg_t = build_table(round_f32(seg, down=True), True)
         t1 = time.perf_counter()
         if rho_p > 0:
-            _free_pass(self.covered, self.ext.origin, a.voxel_size, o, rho_p, face.params, seg_t,
+            _free_pass(self.covered, self.ext.origin, a.voxel_size, o, rho_p, face.grid, seg_t,
                        rep, dirs, free)
         t2 = time.perf_counter()
         if far is not None and np.isfinite(far).any():
             near_t = build_table(round_f32(near, down=False), True)
             far_t = build_table(round_f32(far, down=True), False)
-            _occupied_pass(self.occupied, self.grid.origin, a.voxel_size, o, face.params,
+            _occupied_pass(self.occupied, self.grid.origin, a.voxel_size, o, face.grid,
                            near_t, far_t)
         if self.occupied.any():
             slot = _slots(width, height, face.col, face.row, 2)
             _seen_through_pass(self.occupied, self.seen_through, self.grid.origin, a.voxel_size,
-                               o, face.params, slot, face.rays, dirs, free)
+                               o, face.grid, slot, face.rays, dirs, free)
         t3 = time.perf_counter()
         self.timings["maps_s"] += t1 - t0
         self.timings["free_s"] += t2 - t1
