@@ -25,7 +25,7 @@ from scan2cage.cage.solver import SolverOptions, solve
 from scan2cage.cells.planar import build_planar_complex
 from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.geometry.cspace import check_finger_radius
-from scan2cage.geometry.family import ShapeFamily
+from scan2cage.geometry.family import BOX_MARGIN, ShapeFamily
 from scan2cage.geometry.planar import family_from_polygons, read_polygon
 from scan2cage.perception.cspace_planar import planar_cspace
 from scan2cage.perception.surface import SurfaceElements
@@ -145,7 +145,7 @@ def _naming(paths: list[Path]) -> Iterator[None]:
         raise type(exc)(f"{names}: {exc}") from exc
 
 
-def build_complex(family: ShapeFamily, margin: float = 0.15) -> CellComplex:
+def build_complex(family: ShapeFamily, margin: float = BOX_MARGIN) -> CellComplex:
     """The cell complex of box \\ P⁻ cut along P⁺ (2D or 3D by the family's dimension)."""
     if family.dimension == 2:
         return build_planar_complex(family, margin)
@@ -162,7 +162,7 @@ def cage(
     dispersion: str = "pairwise",
     ceiling: float | None = None,
     options: SolverOptions | None = None,
-    margin: float = 0.15,
+    margin: float = BOX_MARGIN,
 ) -> CageMap:
     """Every caging set of ``family`` for ``fingers`` point fingers (see ``scan2cage.cage``).
 

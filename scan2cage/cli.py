@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from scan2cage.cage.options import SolverOptions
 from scan2cage.errors import InvalidInput, Scan2CageError
+from scan2cage.geometry.box_margin import BOX_MARGIN, BOX_MARGIN_RANGE, check_box_margin
 
 __all__ = ["main"]
 
@@ -50,15 +52,14 @@ def _positive_float(text: str) -> float:
 
 
 def _box_margin(text: str) -> float:
-    from scan2cage.geometry.family import check_box_margin
-
     try:
         return check_box_margin(float(text))
     except (ValueError, InvalidInput) as exc:
         raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
-_MARGIN_HELP = ("box margin around P⁺ as a fraction of its size, 0.001 to 10 (default 0.15): "
+_MARGIN_HELP = (f"box margin around P⁺ as a fraction of its size, {BOX_MARGIN_RANGE[0]:g} to "
+                f"{BOX_MARGIN_RANGE[1]:g} (default {BOX_MARGIN:g}): "
                 "every margin in this range gives the same answer (tolerances are relative to "
                 "P⁺'s size); beyond it the box's rounding would change the answer, so other "
                 "values are refused")
@@ -93,9 +94,10 @@ def _add_cage(sub) -> None:
     p.add_argument("--max-opening", type=_positive_float, metavar="M", help="the same as a "
                    "length: the widest the gripper opens (for two fingers the distance between "
                    "them; see the result's opening_meaning); sets --ceiling")
-    p.add_argument("--margin", type=_box_margin, default=0.15, help=_MARGIN_HELP)
-    p.add_argument("--rel-tol", type=_positive_float, default=1e-9, help="decisions d < d* are "
-                   "taken as d < d* − rel_tol·scale² (default 1e-9)")
+    p.add_argument("--margin", type=_box_margin, default=BOX_MARGIN, help=_MARGIN_HELP)
+    p.add_argument("--rel-tol", type=_positive_float, default=SolverOptions.rel_tol,
+                   help="decisions d < d* are taken as d < d* − rel_tol·scale² "
+                   f"(default {SolverOptions.rel_tol:g})")
     add_mesh_flags(p, defaults=True)
     p.add_argument("--json", type=Path, help="write the result as JSON (schema "
                    "scan2cage.cage/1); '-': to standard output, instead of the summary")
@@ -258,7 +260,6 @@ def _run_bounds(args: argparse.Namespace) -> int:
 def _run_cage(args: argparse.Namespace) -> int:
     from scan2cage.api import cage, load_family
     from scan2cage.cage.dispersion import make_dispersion
-    from scan2cage.cage.solver import SolverOptions
     from scan2cage.output import (
         cage_json,
         json_writer,
@@ -394,7 +395,7 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
                    "reaches (m²): exact below it, much faster")
     g.add_argument("--margin", type=_box_margin, help=_MARGIN_HELP)
     g.add_argument("--rel-tol", type=_positive_float, help="decisions d < d* use "
-                   "d < d* − rel_tol·scale² (default 1e-9)")
+                   f"d < d* − rel_tol·scale² (default {SolverOptions.rel_tol:g})")
     g.add_argument("--space", choices=("auto", "3d", "plane"), help="3D logs: cage in 3D "
                    "('3d'), in the plane at --slice-height ('plane'), or 3D falling back to the "
                    "plane ('auto', default); the result says which ran")

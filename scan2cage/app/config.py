@@ -28,8 +28,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from scan2cage.cage.options import SolverOptions
 from scan2cage.errors import InvalidInput
-from scan2cage.geometry.family import check_box_margin
+from scan2cage.geometry.box_margin import BOX_MARGIN, check_box_margin
 from scan2cage.perception.assumptions import SensorAssumptions
 
 __all__ = [
@@ -48,8 +49,8 @@ RUN_DEFAULTS: dict[str, Any] = {
     "finger_radius": 0.010,  # metres: disc (2D) / sphere (3D) / vertical cylinder (slice)
     "dispersion": "pairwise",
     "ceiling": None,
-    "margin": 0.15,
-    "rel_tol": 1e-9,
+    "margin": BOX_MARGIN,
+    "rel_tol": SolverOptions.rel_tol,
     "space": "auto",  # 3D logs: "auto" (3D, else the planar slice), "3d", "plane"
     "slice_height": None,  # metres; None: middle of the object's height range
     "slice_thickness": 0.0,  # metres; fingers move in the slab of this thickness

@@ -15,7 +15,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import numpy as np
 from numba import njit
@@ -26,6 +26,7 @@ from scan2cage.cage.cagemap import CageMap, CagingSet
 from scan2cage.cage.complex import CellComplex
 from scan2cage.cage.dispersion import Dispersion
 from scan2cage.cage.kernels import pairwise_batch, table_arrays
+from scan2cage.cage.options import SolverOptions
 from scan2cage.cage.osqp_qp import OsqpBackend
 from scan2cage.cage.propagate import (
     CEILING,
@@ -44,23 +45,6 @@ from scan2cage.cage.table import PolytopeTable, pack_complex
 from scan2cage.errors import InvalidInput
 
 __all__ = ["SolverOptions", "solve"]
-
-
-@dataclass(frozen=True)
-class SolverOptions:
-    """Named numerical parameters of the solver; all are written into results.
-
-    rel_tol: decisions "d < d*" use d < d* − rel_tol · scale² (scale = P⁺'s longest side,
-    ``CellComplex.scale``: not the box's, so the box margin changes no decision).
-    qp_rel_gap: a QP stops when its certified bounds agree to this relative gap.
-    lazy: solve an edge only when its cheap lower bound could improve its target.
-    method: "auto" (fast path for the pairwise dispersion, else OSQP), "fast" or "osqp".
-    """
-
-    rel_tol: float = 1e-9
-    qp_rel_gap: float = 1e-10
-    lazy: bool = True
-    method: str = "auto"
 
 
 class _Elements:

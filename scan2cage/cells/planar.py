@@ -18,13 +18,13 @@ from shapely.geometry import box as shapely_box
 from scan2cage.cage.complex import CellComplex
 from scan2cage.errors import InvalidGeometry
 from scan2cage.geometry.convex_partition import convex_partition, triangulate
-from scan2cage.geometry.family import ShapeFamily
+from scan2cage.geometry.family import BOX_MARGIN, ShapeFamily
 from scan2cage.geometry.polytope import ConvexPolytope
 
 __all__ = ["build_planar_complex"]
 
 
-def build_planar_complex(family: ShapeFamily, margin: float = 0.15) -> CellComplex:
+def build_planar_complex(family: ShapeFamily, margin: float = BOX_MARGIN) -> CellComplex:
     """Convex cells of box \\ P⁻ for a 2D family (see module docstring)."""
     if family.dimension != 2:
         raise InvalidGeometry(f"the planar complex needs a 2D family, got {family.dimension}D")

@@ -19,7 +19,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from scan2cage.cage.complex import CellComplex
 from scan2cage.errors import InvalidGeometry
-from scan2cage.geometry.family import ShapeFamily
+from scan2cage.geometry.family import BOX_MARGIN, ShapeFamily
 from scan2cage.geometry.polyhedron import (
     Polyhedron,
     box_polyhedron,
@@ -38,7 +38,7 @@ _MIN_WIDTH = 1e-3
 _IN, _OUT = -1, -2
 
 
-def build_spatial_complex(family: ShapeFamily, margin: float = 0.15, *,
+def build_spatial_complex(family: ShapeFamily, margin: float = BOX_MARGIN, *,
                           merge: bool = True) -> CellComplex:
     """Convex cells of box \\ P⁻ for a 3D family (see module docstring).
 

@@ -7,28 +7,11 @@ from typing import Any
 
 import numpy as np
 
-from scan2cage.errors import InvalidGeometry, InvalidInput
+from scan2cage.errors import InvalidGeometry
+from scan2cage.geometry.box_margin import BOX_MARGIN, BOX_MARGIN_RANGE, check_box_margin
 from scan2cage.geometry.polytope import ConvexPolytope
 
-__all__ = ["BOX_MARGIN_RANGE", "ShapeFamily", "check_box_margin"]
-
-# The box margins (× P⁺'s longest side) the solver is checked for: every margin gives the
-# same answer, but a certified lower bound's rounding error grows with the box's coordinates
-# (at 1000 a 3D d* came out 4e-12 above its closed form, past the kernels' 1e-12 cut; at 1e6
-# the planar arrangement's tolerances swallow the object), and slivers of box thinner than
-# 1e-3 of the object only make the cells degenerate.
-BOX_MARGIN_RANGE = (1e-3, 10.0)
-
-
-def check_box_margin(margin: float) -> float:
-    """``margin`` if it lies in ``BOX_MARGIN_RANGE``; InvalidInput saying why otherwise."""
-    lo, hi = BOX_MARGIN_RANGE
-    if not lo <= margin <= hi:  # also refuses NaN
-        raise InvalidInput(f"box margin must be between {lo:g} and {hi:g} (× P⁺'s size), got "
-                           f"{margin:g}: all margins give the same answer, and outside this range "
-                           f"rounding (a huge box) or slivers (a thin one) would change it")
-    return margin
-
+__all__ = ["BOX_MARGIN", "BOX_MARGIN_RANGE", "ShapeFamily", "check_box_margin"]
 
 @dataclass(frozen=True)
 class ShapeFamily:
