@@ -178,16 +178,16 @@ def add_assumption_flags(p: argparse.ArgumentParser) -> None:
                            help=f"{meaning}; default {default}")
 
 
-def assumptions_from(args: argparse.Namespace):
-    """SensorAssumptions from the flags of ``add_assumption_flags``."""
-    from scan2cage.perception.assumptions import SensorAssumptions
+def _bounds_assumptions(args: argparse.Namespace):
+    """The assumptions of ``bounds``, resolved exactly as ``run`` resolves them: the flags,
+    then the log's declared values, then the defaults (``app.config.resolve_config``)."""
+    from scan2cage.app.config import ASSUMPTION_NAMES, resolve_config, settings_from
+    from scan2cage.app.probe import probe_log
 
-    return SensorAssumptions(
-        range_noise=args.range_noise, min_thickness=args.min_thickness,
-        min_feature_radius=args.min_feature_radius, neighbour_gap=args.neighbour_gap,
-        pose_error_translation=args.pose_error_translation,
-        pose_error_rotation=args.pose_error_rotation, no_return_is_free=args.no_return_is_free,
-        surface_continuity=args.surface_continuity is not False, voxel_size=args.voxel_size)
+    settings = settings_from({"topics": args.topics, "fixed_frame": args.fixed_frame,
+                              **{name: getattr(args, name) for name in ASSUMPTION_NAMES}})
+    facts, _ = probe_log(args.log, settings)
+    return resolve_config(settings, facts).assumptions
 
 
 _MAX_TF_GAP = ("never interpolate a pose between TF samples farther apart than this; such "
@@ -226,7 +226,10 @@ def _add_bounds(sub) -> None:
                    "sensors, which do not record it (default: unlimited)")
     p.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
     add_assumption_flags(p)
-    p.set_defaults(run=_run_bounds)
+    from scan2cage.app.config import ASSUMPTION_NAMES
+
+    # unset flags stay None: the log's declared assumptions come next, as for `run`
+    p.set_defaults(run=_run_bounds, **dict.fromkeys(ASSUMPTION_NAMES))
 
 
 def _run_bounds(args: argparse.Namespace) -> int:
@@ -235,7 +238,7 @@ def _run_bounds(args: argparse.Namespace) -> int:
     from scan2cage.perception.pipeline import write_bounds
 
     out = prepare_output_dir(args.output, "bounds", force=args.force)
-    bounds = bounds_from_log(args.log, args.fixed_frame, args.roi, assumptions_from(args),
+    bounds = bounds_from_log(args.log, args.fixed_frame, args.roi, _bounds_assumptions(args),
                              topics=args.topics, z_cut=args.z_cut, max_range=args.max_range,
                              max_tf_gap=args.max_tf_gap, progress=sys.stderr.isatty())
     write_bounds(bounds, out)

@@ -81,3 +81,22 @@ def test_a_colour_only_log_goes_to_multi_view(tmp_path, capsys, monkeypatch):
     log = SAMPLE / "mug_colour_ring24_table.mcap"
     assert main(["bounds", str(log), "-o", str(tmp_path / "o")]) == 2
     assert "multi-view reached" in capsys.readouterr().err
+
+
+def test_bounds_resolves_assumptions_as_run_does(tmp_path):
+    """`bounds` used its own defaults and ignored the log's declared assumptions, so it gave
+    other bounds than `run` on the same log (star_fine: P⁻ 0 m² against run's 0.0024 m²)."""
+    log = SAMPLE / "star_fine_ring12.mcap"
+    _, declared = _truth_and_assumptions(log)
+    out = tmp_path / "b"
+    assert main(["bounds", str(log), "-o", str(out)]) == 0
+    doc = json.loads((out / "bounds.json").read_text())
+    got = doc["assumptions"]
+    assert got["range_noise"] == pytest.approx(declared["range_noise_bound_m"]
+                                               + declared.get("surface_tolerance_m", 0.0))
+    assert got["min_feature_radius"] == pytest.approx(declared["min_feature_radius_m"])
+    assert doc["inner_area_m2"] > 0
+    flagged = tmp_path / "f"
+    assert main(["bounds", str(log), "-o", str(flagged), "--range-noise", "0.002"]) == 0
+    assert json.loads((flagged / "bounds.json").read_text())["assumptions"]["range_noise"] \
+        == 0.002  # a flag still wins over the log

@@ -38,13 +38,13 @@ from scan2cage.api import cage, family_from_polygons, load_family
 from scan2cage.app.audit import audit_planar, failure_summary
 from scan2cage.app.config import LogFacts, RunConfig, resolve_config
 from scan2cage.app.fingerprint import fingerprint, scan2cage_version
+from scan2cage.app.probe import probe_log
 from scan2cage.app.simplify_planar import grid_polygons, simplify_bounds
 from scan2cage.cage.cagemap import CageMap
 from scan2cage.cage.solver import SolverOptions
 from scan2cage.errors import InvalidInput, Scan2CageError
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
-from scan2cage.ingest.loader import log_data_kind, open_range_log, open_view_log
 from scan2cage.output import (
     cage_json,
     caging_set_records,
@@ -89,26 +89,6 @@ class _Run:
 
     def warn(self, stage: str, message: str) -> None:
         self.warnings.append({"stage": stage, "message": message})
-
-
-def _probe(log_path: Path, settings: dict[str, Any]) -> tuple[LogFacts, dict[str, bytes]]:
-    """The log's dimension, kind, generation record and ground-truth attachments."""
-    topics = settings.get("topics", {}).get("value")
-    frame = settings.get("fixed_frame", {}).get("value")
-    kind = log_data_kind(log_path, topics)  # the same routing as bounds_from_log
-    opener = open_range_log if kind == "range" else open_view_log
-    src = opener(log_path, frame, topics)
-    with src:
-        report = src.report
-        attachments = dict(report.ground_truth)
-    generation = None
-    if "generation.json" in attachments:
-        try:
-            generation = json.loads(attachments["generation.json"])
-        except ValueError as exc:
-            raise InvalidInput(f"{log_path}: attachment generation.json is not JSON ({exc})") \
-                from exc
-    return LogFacts(report.dimension or 3, kind, generation), attachments
 
 
 def _bounds(log_path: Path, cfg: RunConfig, facts: LogFacts) -> Bounds:
@@ -364,7 +344,7 @@ def _usable_truth(attachments: dict[str, bytes], z: float | None, facts: LogFact
 
 def _pipeline(log_path: Path, run: _Run, settings: dict[str, Any]) -> None:
     doc = run.doc
-    facts, attachments = run.stage("ingest", lambda: _probe(log_path, settings))
+    facts, attachments = run.stage("ingest", lambda: probe_log(log_path, settings))
     cfg = resolve_config(settings, facts)
     doc.update({"dimension": facts.dimension, "source_kind": facts.kind,
                 "synthetic": facts.generation is not None,
