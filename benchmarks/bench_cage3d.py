@@ -67,7 +67,8 @@ def main() -> None:
     args = parser.parse_args()
     solve(build_spatial_complex(hand_built()), make_dispersion("pairwise", 2))  # load kernels
     header = (f"{'family':<11} {'φ':>2} {'pieces':>6} {'cells':>5} {'facets':>6} "
-              f"{'pinch':>5} {'pack s':>6} {'vertices':>8} {'edges':>9} {'solved':>8} {'QPs':>8} {'v.pruned':>8} "
+              f"{'pinch':>5} {'pack s':>6} {'vertices':>8} {'edges':>9} {'solved':>8} "
+              f"{'QPs':>8} {'v.pruned':>8} "
               f"{'e.pruned':>8} {'sets':>4} {'cx s':>5} {'solve s':>7} {'total s':>7} "
               f"{'target':>6} {'ratio':>5}")
     rows, notes = [], []
@@ -90,7 +91,8 @@ def main() -> None:
             pieces = f"{len(family.inner)}/{len(family.outer)}"
             rows.append(
                 f"{name:<11} {phi:>2} {pieces:>6} {cx.n_cells:>5} {cx.n_facets:>6} "
-                f"{s['pinch_contacts']:>5} {s['pack_s']:>6.3f} {s['vertices']:>8} {s['edges_total']:>9} {s['edges_solved']:>8} "
+                f"{s['pinch_contacts']:>5} {s['pack_s']:>6.3f} {s['vertices']:>8} "
+                f"{s['edges_total']:>9} {s['edges_solved']:>8} "
                 f"{s['qp_solved']:>8} {p['vertices']['ceiling'] + p['vertices']['symmetry']:>8} "
                 f"{p['edges']['lower_bound'] + p['edges']['pruned_target']:>8} "
                 f"{len(cm.caging_sets):>4} {cx_s:>5.2f} {solve_s:>7.2f} {total:>7.2f} "
@@ -98,8 +100,9 @@ def main() -> None:
             print(rows[-1] if len(rows) > 1 else header + "\n" + "-" * len(header) + "\n"
                   + rows[-1], flush=True)
     print()
-    print("pieces: P⁻/P⁺ convex pieces; pinch: pinch contacts crossed as edges; pack s: the "
-          "table of cells, facets and contacts; edges: one-finger edges of the full roadmap; solved: "
+    print("pieces: P⁻/P⁺ convex pieces; pinch: pinch contacts crossed as edges; "
+          "pack s: the table of cells, facets and contacts; edges: one-finger edges of the "
+          "full roadmap; solved: "
           "edges whose QP was solved; v.pruned: vertices never built (symmetry + ceiling); "
           "e.pruned: edges left unsolved by the lazy bound; ratio: total / target")
     for line in notes:

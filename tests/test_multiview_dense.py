@@ -79,11 +79,11 @@ def test_dense_points_mostly_lie_within_their_eps_of_the_true_surface(runs, name
     assert np.median(distance / eps) < 0.5
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15: a few dozen pixels of the far table, seen at "
-                   "a grazing angle, pass the left-right check in two agreeing pairs with a "
-                   "systematic disparity error of ~5 px, beyond the assumed 1 px")
-def test_every_dense_point_lies_within_its_eps_of_the_true_surface(runs):
-    truth, rays, _ = runs["torus"]
+@pytest.mark.parametrize("name", ["torus", "torus_noisy"])
+def test_every_dense_point_lies_within_its_eps_of_the_true_surface(runs, name):
+    """Pixels on a depth region's rim or seen at a grazing angle are dropped: a few dozen of
+    the far table, seen edge-on, passed both checks ~5 px off (beyond the assumed 1 px)."""
+    truth, rays, _ = runs[name]
     points, eps = _points(rays)
     assert np.all(truth.distance(points) <= eps + truth.tolerance)
 
@@ -98,7 +98,8 @@ def test_dense_bounds_contain_the_truth_and_leave_less_unknown(runs, logs, name)
     assert not np.any(bounds.inner.mask[cells][~inside])
     sparse = carve(dataclasses.replace(rays, dense=None))
     # sparse points alone leave almost everything unknown; the depth maps carve the free space
-    assert bounds.stats["unknown_fraction"] < sparse.stats["unknown_fraction"] - 0.25
+    # (0.24 of the region on the noisy poses: rim and grazing pixels are dropped for soundness)
+    assert bounds.stats["unknown_fraction"] < sparse.stats["unknown_fraction"] - 0.2
     dense = bounds.stats["multiview"]["dense"]
     assert len(dense["views"]) == 12 and min(v["coverage"] for v in dense["views"]) > 0.05
     assert 0 < dense["eps_m"]["p50"] <= dense["eps_m"]["max"] <= dense["max_eps_m"]

@@ -99,6 +99,12 @@ class DenseOptions:
     #: this many rectified pixels of the true one
     disparity_error_px: float = 1.0
     min_pairs: int = 2  # pairs whose depth intervals must agree for a pixel to be kept
+    #: pixels whose surface (from the fused depth map: the cross product of the central
+    #: differences) is seen more obliquely than this are dropped: block matching of a
+    #: foreshortened surface is biased beyond ``disparity_error_px`` (seen: ~5 px on a table
+    #: at a grazing angle, passing both checks), and so are pixels on the rim of a depth
+    #: region (a neighbour missing: no surface to judge; seen: rim pixels ε off)
+    max_incidence_deg: float = 85.0
     num_threads: int | None = None  # pairs matched at once; None: OMP_NUM_THREADS, else CPUs
 
     def __post_init__(self) -> None:
@@ -109,6 +115,9 @@ class DenseOptions:
             raise InvalidInput(f"dense options: need neighbours ≥ 1, min_pairs ≥ 1, max_side ≥ "
                                f"32, an odd block_size, max_disparities ≥ 16, a uniqueness "
                                f"ratio in [0, 100] and min_texture ≥ 0, got {self}")
+        if not 0 < self.max_incidence_deg <= 90:
+            raise InvalidInput(f"dense option max_incidence_deg must be in (0, 90], got "
+                               f"{self.max_incidence_deg!r}")
         if not 0 < self.min_angle_deg < self.max_angle_deg < 180:
             raise InvalidInput(f"dense options: need 0 < min_angle_deg < max_angle_deg < 180, "
                                f"got {self.min_angle_deg}, {self.max_angle_deg}")
@@ -185,7 +194,8 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
         for side in result:
             sides[side.view].append(side)
     bundles, all_eps, per_view = [], [], []
-    dropped = {"fewer than min_pairs agreeing pairs": 0, "ε above the cap": 0}
+    dropped = {"fewer than min_pairs agreeing pairs": 0, "ε above the cap": 0,
+               "on a depth region's rim or seen at a grazing angle": 0}
     fused: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for v in views:
         grid = outputs[v]
@@ -200,6 +210,9 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
         over = np.isfinite(r) & (eps > max_eps_m)
         dropped["ε above the cap"] += int(over.sum())
         r[over], eps[over] = np.nan, np.nan
+        oblique = np.isfinite(r) & ~_faces_the_camera(r, grid, options.max_incidence_deg)
+        dropped["on a depth region's rim or seen at a grazing angle"] += int(oblique.sum())
+        r[oblique], eps[oblique] = np.nan, np.nan
         fused[v] = (r, eps)
     dropped["seen through by another view"] = _drop_seen_through(model, outputs, fused,
                                                                  see_through_fraction)
@@ -276,6 +289,31 @@ def _drop_seen_through(model: SparseModel, grids: dict[int, CameraModel],
         r[kept[flagged[v]]] = np.nan
         eps[kept[flagged[v]]] = np.nan
     return int(sum(f.sum() for f in flagged.values()))
+
+
+def _faces_the_camera(ranges: np.ndarray, grid: CameraModel, max_incidence_deg: float
+                      ) -> np.ndarray:
+    """Pixels of the depth map whose four neighbours have depth and whose surface normal
+    (cross product of the central differences) is within ``max_incidence_deg`` of the ray.
+
+    >>> grid = CameraModel(8, 8, np.array([[80.0, 0, 3.5], [0, 80.0, 3.5], [0, 0, 1]]), "none")
+    >>> d = grid.pixel_rays().reshape(-1, 3)
+    >>> int(_faces_the_camera(1 / d[:, 2], grid, 80).sum())  # z = 1: all but the rim, 6 × 6
+    36
+    >>> bool(_faces_the_camera(1 / (d[:, 2] - 10 * d[:, 0]), grid, 80).any())  # z = 1 + 10 x
+    False
+    """
+    h, w = grid.height, grid.width
+    rays = _grid_rays(grid).reshape(h, w, 3)
+    p = ranges.reshape(h, w)[..., None] * rays
+    dx = np.full((h, w, 3), np.nan)
+    dy = np.full((h, w, 3), np.nan)
+    dx[:, 1:-1] = p[:, 2:] - p[:, :-2]
+    dy[1:-1] = p[2:] - p[:-2]
+    normal = np.cross(dx, dy)
+    with np.errstate(invalid="ignore"):
+        cos = np.abs((normal * rays).sum(axis=-1)) / np.linalg.norm(normal, axis=-1)
+        return (cos >= math.cos(math.radians(max_incidence_deg))).ravel()
 
 
 def grid_triangles(kept: np.ndarray) -> np.ndarray:
