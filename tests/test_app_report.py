@@ -3,6 +3,7 @@ links resolve; ``scan2cage report`` rebuilds it from the results alone."""
 
 from __future__ import annotations
 
+import csv
 import html
 import json
 import re
@@ -102,3 +103,36 @@ def test_report_rebuilds_the_page_from_the_results(batch_out, capsys, tmp_path):
     assert (out / "margin_vs_gap.png").read_bytes()[:4] == b"\x89PNG"
     assert main(["report", str(tmp_path / "nothing")]) == 2
     assert "no objects/ folder" in capsys.readouterr().err
+
+
+def test_the_table_states_the_audits_yield(batch_out):
+    """Yield columns: the true shape's caging sets, how many a family set was found in, and the
+    best share of a true set's margin kept, which is at most 1 (a family set lies inside the
+    true set it is found in, Lemma 1, so its margin cannot be larger)."""
+    out, _ = batch_out
+    rows = {r["object"]: r for r in json.loads((out / "summary.json").read_text())["objects"]}
+    audited = 0
+    for name, row in rows.items():
+        doc_path = out / "objects" / name / "result.json"
+        audit = json.loads(doc_path.read_text()).get("audit") if row["status"] != "failed" \
+            else None
+        if not audit:
+            assert row["true_sets"] is row["true_sets_found"] is row["margin_kept"] is None
+            continue
+        audited += 1
+        assert row["true_sets"] == len(audit["true_stats"]["caging_sets"])
+        assert row["true_sets_found"] == len(audit["margin_kept"]) <= row["true_sets"]
+        if row["true_sets_found"]:
+            assert row["caging_sets"] >= 1 and 0 < row["margin_kept"] <= 1 + 1e-9
+        else:
+            assert row["margin_kept"] is None
+    assert audited >= 2  # the synthetic dumbbell and star_ring6
+    assert rows["star_ring6"]["true_sets_found"] >= 1  # its family is caged (README)
+    with open(out / "summary.csv", newline="") as fh:
+        header = next(csv.reader(fh))
+    assert {"true_sets", "true_sets_found", "margin_kept"} <= set(header)
+    index = (out / "index.html").read_text()
+    found = sum(r["true_sets_found"] or 0 for r in rows.values())
+    total = sum(r["true_sets"] or 0 for r in rows.values())
+    assert f"yield: {found} of the {total} caging sets" in index
+    assert "<th>true sets found</th>" in index and "<th>margin kept</th>" in index

@@ -19,6 +19,13 @@ from scan2cage.app.batch import run_batch
 from scan2cage.app.config import settings_from
 from scan2cage.cli import main
 
+
+def _with_audit(good: bytes, **fields) -> bytes:
+    """``good`` with some of its audit's fields replaced."""
+    doc = json.loads(good)
+    return json.dumps({**doc, "audit": {**doc["audit"], **fields}}).encode()
+
+
 DAMAGE = {  # object folder → (what its result.json is turned into, words of the row's note)
     "cut_off": (lambda good: good[: len(good) // 2], "is not valid JSON"),
     "a_list": (lambda good: b"[1, 2]", "holds a JSON list"),
@@ -30,6 +37,10 @@ DAMAGE = {  # object folder → (what its result.json is turned into, words of t
                    "run_time_s is 'fast', expected a number"),
     "no_status": (lambda good: json.dumps({**json.loads(good), "status": None}).encode(),
                   "status None"),
+    "bad_yield": (lambda good: _with_audit(good, true_sets="many"),
+                  "audit.true_sets is 'many', expected a number"),
+    "bad_kept": (lambda good: _with_audit(good, margin_kept=[0.5]),
+                 "audit.margin_kept is not an object of numbers"),
 }
 
 

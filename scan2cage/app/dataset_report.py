@@ -1,8 +1,10 @@
 """The dataset page ``index.html`` (+ ``summary.csv``, ``summary.json``) over a batch's results.
 
 One row per object found in ``OUT/objects/*/result.json``: dimension, views,
-caging sets, best margin, bound gap, run time, status (failure rows carry
-their error), a link to the object's page. The table sorts by a click on
+caging sets, best margin, bound gap, the audit's yield (for a synthetic log: how
+many of the true shape's caging sets hold a family caging set, and the largest
+share of a true set's margin the family keeps), run time, status (failure rows
+carry their error), a link to the object's page. The table sorts by a click on
 its header (a few lines of inline JS); two plots summarise the set: margin
 against bound gap, and run time against cells. Static files only.
 """
@@ -33,6 +35,9 @@ COLUMNS = (
     ("inner_caging_sets", "sets for P⁻ alone", True),
     ("best_margin", "best margin (m²)", True),
     ("bound_gap", "bound gap", True),
+    ("true_sets", "true caging sets", True),
+    ("true_sets_found", "true sets found", True),
+    ("margin_kept", "margin kept", True),
     ("cells", "cells", True),
     ("run_time_s", "run time (s)", True),
     ("audit", "audit", False),
@@ -77,6 +82,9 @@ def summary_row(doc: dict[str, Any], link: str) -> dict[str, Any]:
         "inner_caging_sets": (doc.get("cage_inner") or {}).get("count"),
         "best_margin": (doc.get("cage") or {}).get("best_margin"),
         "bound_gap": (doc.get("family") or {}).get("bound_gap"),
+        "true_sets": audit.get("true_sets") if audit else None,
+        "true_sets_found": audit.get("true_sets_found") if audit else None,
+        "margin_kept": _best_margin_kept(audit),
         "cells": doc.get("cells"),
         "run_time_s": doc.get("run_time_s"),
         "audit": None if not audit else audit_verdict(audit),
@@ -88,11 +96,22 @@ def summary_row(doc: dict[str, Any], link: str) -> dict[str, Any]:
     }
 
 
+def _best_margin_kept(audit: dict[str, Any] | None) -> float | None:
+    """The largest share of a true caging set's margin a family set keeps (None: none found).
+
+    >>> _best_margin_kept({"margin_kept": {"0": 0.25, "3": 0.5}}), _best_margin_kept(None)
+    (0.5, None)
+    """
+    kept = [float(v) for v in ((audit or {}).get("margin_kept") or {}).values()
+            if math.isfinite(float(v))]  # inf: a true set of margin 0, no share to state
+    return max(kept) if kept else None
+
+
 _SECTIONS = ("caging_space", "audit", "error", "ingest", "cage", "cage_inner", "family",
              "fingerprint")
 _NUMBERS = {"dimension": (), "cells": (), "run_time_s": (), "ingest": ("messages_used_total",),
             "cage": ("count", "best_margin"), "cage_inner": ("count",),
-            "family": ("bound_gap",)}
+            "family": ("bound_gap",), "audit": ("true_sets", "true_sets_found")}
 
 
 def result_problem(doc: Any) -> str | None:
@@ -116,6 +135,10 @@ def result_problem(doc: Any) -> str | None:
                 return f"{where} is {value!r}, expected a number"
     if doc.get("audit") and not isinstance(doc["audit"].get("passed"), bool):
         return "audit.passed is missing or not true/false"
+    kept = (doc.get("audit") or {}).get("margin_kept")
+    if kept is not None and not (isinstance(kept, dict) and all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in kept.values())):
+        return "audit.margin_kept is not an object of numbers"
     err = doc.get("error")
     if err and not (isinstance(err.get("type"), str) and isinstance(err.get("message"), str)):
         return "error has no type and message"
@@ -224,6 +247,8 @@ def write_dataset_report(out_dir: str | Path) -> Path:
               "audit_failed": sum(r["status"] == "audit_failed" for r in rows),
               "audited": sum(r["audit"] is not None for r in rows),
               "with_caging_sets": sum(bool(r["caging_sets"]) for r in rows),
+              "true_sets": sum(r["true_sets"] or 0 for r in rows),
+              "true_sets_found": sum(r["true_sets_found"] or 0 for r in rows),
               "run_time_s": sum(r["run_time_s"] or 0.0 for r in rows)}
     (out / "summary.json").write_text(json.dumps(
         {"schema": SUMMARY_SCHEMA, "totals": totals, "objects": rows}, indent=1,
@@ -248,11 +273,17 @@ def write_dataset_report(out_dir: str | Path) -> Path:
         f"<p>{totals['objects']} objects: {totals['ok']} ok, {totals['failed']} failed, "
         f"{totals['audit_failed']} failed the soundness audit ({totals['audited']} audited); "
         f"{totals['with_caging_sets']} with at least one caging set for the family; "
+        f"yield: {totals['true_sets_found']} of the {totals['true_sets']} caging sets of the "
+        "audited true shapes found; "
         f"{fmt(totals['run_time_s'])} s of run time in all. Click a column header to sort.</p>"
         + _table(rows)
         + "<p>Bound gap: the share of P⁺ not known to be object (0: the shape is known "
           "exactly). Margins are in squared metres (the dispersion's unit). Views: range "
-          "messages (scans, depth images, clouds) or pictures used.</p>"
+          "messages (scans, depth images, clouds) or pictures used. Yield (synthetic logs, "
+          "from the soundness audit): the true caging sets are those of the true shape "
+          "(dilated by the finger radius) for the same fingers; a true set is found when a "
+          "family caging set's representative lies in it; margin kept: the best ratio of a "
+          "family set's margin to that of the true set it lies in.</p>"
         + fail_html
         + '<h2>Summary plots</h2><div class="side">'
           '<figure><img src="margin_vs_gap.png" alt="margin against bound gap"></figure>'
