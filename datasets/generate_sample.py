@@ -40,6 +40,7 @@ SIZE_BUDGET_BYTES = 20 * 1024 * 1024
 
 NOISE_2D = RangeNoise(sigma_m=0.001, bound_m=0.003, dropout_rate=0.01)
 MEDIUM_NOISE_2D = RangeNoise(sigma_m=0.0007, bound_m=0.002, dropout_rate=0.01)
+LOW_NOISE_2D = RangeNoise(sigma_m=0.0004, bound_m=0.001, dropout_rate=0.01)
 FINE_NOISE_2D = RangeNoise(sigma_m=0.0002, bound_m=0.0006, dropout_rate=0.01)
 FINE_LIDAR = PlanarLidar(angle_increment=math.radians(0.1))
 NOISE_3D = RangeNoise(sigma_m=0.001, bound_m=0.003, dropout_rate=0.005)
@@ -110,12 +111,15 @@ def _samples() -> list[Sample]:
                "0.3 m ring",
                _planar("star", _ring(0.3, 12), (0.30, 0.10, 0.4), 14, "ring(12, r=0.3 m)",
                        noise=FINE_NOISE_2D, lidar=FINE_LIDAR)),
-        Sample("u_shape_ring12.mcap", "2D U shape, LaserScan from 12 poses on a 0.45 m ring",
+        Sample("u_shape_ring12.mcap", "2D U shape, LaserScan (noise ≤ 1 mm) from 12 poses on a "
+               "0.45 m ring",
                _planar("u_shape", _ring(0.45, 12, start_deg=15), (0.0, 0.0, 0.3), 2,
-                       "ring(12, r=0.45 m)")),
-        Sample("gear_random16.mcap", "2D gear, LaserScan from 16 random poses (0.35-0.7 m)",
+                       "ring(12, r=0.45 m)", noise=LOW_NOISE_2D)),
+        Sample("gear_random16.mcap", "2D gear, LaserScan (noise ≤ 1 mm) from 16 random poses "
+               "(0.35-0.7 m)",
                _planar("gear", _random(30, 16, (0.35, 0.7), 0.03), (-0.2, 0.4, 0.0), 3,
-                       "random(16, r=0.35-0.7 m, aim jitter 3 cm, seed 30)")),
+                       "random(16, r=0.35-0.7 m, aim jitter 3 cm, seed 30)",
+                       noise=LOW_NOISE_2D)),
         Sample("key_ring8_posenoise.mcap",
                "2D key (with a ring hole), 8 poses, logged TF off by ≤ 5 mm / 0.5°",
                _planar("key", _ring(0.4, 8), (0.1, -0.1, 1.0), 4, "ring(8, r=0.4 m)",

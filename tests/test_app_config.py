@@ -41,7 +41,7 @@ def test_a_synthetic_logs_declared_error_bound_includes_its_surface_tolerance():
     assert math.isclose(cfg.assumptions.range_noise, 0.003 + 1e-5)
     assert cfg.assumptions.pose_error_rotation == 0.002
     # 2D: the grid cell follows ρ (a resolution, sound at any value) and τ follows the cell
-    assert cfg.assumptions.voxel_size == pytest.approx(0.001)
+    assert cfg.assumptions.voxel_size == pytest.approx(0.0005)  # 0.1 ρ, ρ = 5 mm
     assert cfg.sources["assumptions.voxel_size"].startswith("derived")
     assert cfg.simplify_tolerance == cfg.assumptions.voxel_size
 

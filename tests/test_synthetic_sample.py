@@ -93,3 +93,23 @@ def test_sample_regenerates_with_the_same_messages_truth_and_bounds(tmp_path):
     assert committed.inner.mask.any() and not committed.outer.mask.all()
     assert np.array_equal(regenerated.inner.mask, committed.inner.mask)
     assert np.array_equal(regenerated.outer.mask, committed.outer.mask)
+
+
+@pytest.mark.parametrize("name", ["u_shape_ring12.mcap", "gear_random16.mcap"])
+def test_realistic_scans_are_caged_with_the_default_fingers(tmp_path, name):
+    """A U and a gear scanned with ε = 1 mm: with the default 10 mm fingers and grid, the
+    family gets a caging set that lies in a true C-space caging set, keeping part of its
+    margin, and every claim passes the audit. (With the planar grid cell at 0.2 ρ = 1 mm,
+    the cell's rounding and the simplification by a cell cost more than the noise: 0 sets.)"""
+    from scan2cage.cli import main
+
+    out = tmp_path / "out"
+    assert main(["run", str(SAMPLE / name), "-o", str(out)]) == 0
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["finger_radius"]["value_m"] == 0.01
+    assert doc["assumptions"]["range_noise"]["value"] < 0.0011
+    assert doc["cage"]["count"] >= 1
+    audit = doc["audit"]
+    assert audit["passed"] and audit["formations_checked"] >= doc["cage"]["count"]
+    assert audit["true_sets_found"] >= 1
+    assert all(0 < kept <= 1 + 1e-9 for kept in audit["margin_kept"].values())

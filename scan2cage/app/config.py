@@ -77,8 +77,11 @@ _FROM_GENERATION = {
 }
 #: Planar grid cell as a fraction of ρ when not chosen: 2D carving is cheap and a cell
 #: much smaller than ρ keeps P⁻'s thin certain bands (voxel size is a resolution, any
-#: value is sound).
-_PLANAR_CELL_PER_RHO = 0.2
+#: value is sound). P⁺ is rounded outwards by up to a cell's diagonal and the family is
+#: simplified by a cell, so with fingers of radius r the caging window loses about 2.4
+#: cells on top of the noise: at 0.2 ρ (1 mm for ρ = 5 mm) that was more than a 1 mm
+#: range noise costs, and a U or a gear scanned with ε = 1 mm lost its caging sets.
+_PLANAR_CELL_PER_RHO = 0.1
 #: With fingers of radius r the simplification moves C⁻ in by about its tolerance, which
 #: costs clearance like a tolerance w does: keep it at most r / 10.
 _SIMPLIFY_PER_RADIUS = 10
