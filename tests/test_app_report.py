@@ -127,7 +127,7 @@ def test_the_table_states_the_audits_yield(batch_out):
         else:
             assert row["margin_kept"] is None
     assert audited >= 2  # the synthetic dumbbell and star_ring6
-    assert rows["star_ring6"]["true_sets_found"] >= 1  # its family is caged (README)
+    assert rows["dumbbell"]["true_sets_found"] >= 1  # its precise scan cages the family
     with open(out / "summary.csv", newline="") as fh:
         header = next(csv.reader(fh))
     assert {"true_sets", "true_sets_found", "margin_kept"} <= set(header)
