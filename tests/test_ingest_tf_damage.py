@@ -7,7 +7,8 @@ damaged the way real logs are. Each case checks the outcome against the truth
 with the log's own assumptions; each control shows what the damage does to
 bounds that trust the damaged TF (interpolating across one dropped sample
 moves the laser 3 cm off its place and leaves a third or more of the object
-outside P⁺).
+outside P⁺, or, with the sample's 1 mm noise bound, makes the scans contradict each
+other).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from shapely.geometry import shape
 
 from scan2cage.app.config import LogFacts, load_config_file, resolve_config, settings_from
 from scan2cage.cli import main
-from scan2cage.errors import InvalidInput
+from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.ingest.fields import stamp_ns
 from scan2cage.ingest.loader import log_data_kind, open_range_log, open_view_log
 from scan2cage.ingest.source import open_log
@@ -156,6 +157,15 @@ def violations(path: Path, **options) -> tuple[float, float]:
     return missed, wrong
 
 
+def damage_shows(path: Path, **options) -> bool:
+    """The bounds from a log that trusts the damaged TF break: a share of the object is
+    outside P⁺ or P⁻ outside it, or the scans contradict each other (refused)."""
+    try:
+        return max(violations(path, **options)) > 0.01
+    except InvalidGeometry as exc:
+        return "contradict the assumptions" in str(exc)
+
+
 def assert_sound(path: Path, **options) -> None:
     missed, wrong = violations(path, **options)
     assert missed < 1e-9 and wrong < 1e-9
@@ -186,8 +196,7 @@ def test_a_tf_gap_skips_and_counts_the_scan_in_it(tmp_path, damage):
     assert sum(report.skipped.values()) == (1 if damage == "dropped" else 2)
     assert_sound(path)
     # Control: allowed to interpolate across the gap, the bounds lose part of the object.
-    missed, _ = violations(path, max_tf_gap=0.25)
-    assert missed > 0.01
+    assert damage_shows(path, max_tf_gap=0.25)
 
 
 def test_disagreeing_tf_samples_at_one_stamp_skip_the_scan(tmp_path):
@@ -201,9 +210,8 @@ def test_disagreeing_tf_samples_at_one_stamp_skip_the_scan(tmp_path):
                                "(samples with different poses)"]
     assert_sound(path)
     # Control: the second pose alone (what picking one silently may give) breaks the bounds.
-    missed, wrong = violations(write(tmp_path / "picked.mcap",
-                                     frames(f5=[tf_write(5, of=6), scan_write(5)])))
-    assert max(missed, wrong) > 0.01
+    assert damage_shows(write(tmp_path / "picked.mcap",
+                              frames(f5=[tf_write(5, of=6), scan_write(5)])))
 
 
 def test_repeated_identical_tf_samples_are_harmless(tmp_path):
@@ -264,9 +272,8 @@ def test_colliding_stamps_with_their_own_poses_are_refused_or_skipped(tmp_path):
                                          "1700000000400000000 ns of /scan#4)")
     assert_sound(path)
     # Control: with only frame 4's pose at that stamp (one picked), the bounds are unsound.
-    missed, wrong = violations(write(tmp_path / "picked.mcap", frames(**{
+    assert damage_shows(write(tmp_path / "picked.mcap", frames(**{
         f"f{k}": [scan_write(k, stamp=t4)] for k in range(5, 8)})))
-    assert max(missed, wrong) > 0.01
 
 
 def test_max_tf_gap_flag_and_config_reach_the_ingest_report(tmp_path):
