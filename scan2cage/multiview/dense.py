@@ -33,7 +33,10 @@ Steps, for the views registered in a :class:`~scan2cage.multiview.sfm.SparseMode
 6. *Fusion*: a pixel survives when the intervals [r − ε, r + ε] of at least
    ``min_pairs`` pairs overlap the tightest one; it gets the hull of those
    intervals (sound when any one of them is). Pixels whose ε exceeds the cap
-   are dropped and counted.
+   are dropped and counted, and so are pixels on the rim of a depth region
+   (a neighbour missing) or whose surface, from the fused map, is seen more
+   obliquely than ``max_incidence_deg``: block matching of a foreshortened
+   surface was seen ~5 px off after both checks, and rim pixels ε off.
 
 The result is one image-organised :class:`~scan2cage.ingest.records.RayBundle`
 per view with ``range_noise`` per ray, which the 3D carver takes like a depth
