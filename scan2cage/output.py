@@ -22,7 +22,8 @@ from scan2cage.cage.cagemap import CageMap, CagingSet
 from scan2cage.cage.dispersion import Dispersion
 from scan2cage.errors import InvalidInput
 
-__all__ = ["CAGE_SCHEMA", "MARKER", "cage_json", "caging_set_records", "commit_dir",
+__all__ = ["CAGE_SCHEMA", "MARKER", "add_formations", "cage_json", "caging_set_formation",
+           "caging_set_records", "commit_dir",
            "is_output_of", "json_default", "json_writer", "load_cagemap", "make_temp_dir",
            "prepare_output_dir", "prepare_output_file",
            "prepare_output_root", "save_cagemap", "temp_prefix",
@@ -273,16 +274,34 @@ def _finite(x: float) -> float | None:
     return None if not np.isfinite(x) else float(x)
 
 
+def _clearance(outer: Any, points: np.ndarray) -> float:
+    """The least distance from ``points`` to ``outer``: a planar shapely geometry, or the 3D
+    family's outer pieces (ConvexPolytopes; 0 for a point inside one)."""
+    import shapely
+
+    if points.shape[1] == 2:
+        return float(shapely.distance(outer, shapely.points(points)).min())
+    import trimesh
+
+    least = np.inf
+    for piece in outer:
+        if piece.contains(points).any():
+            return 0.0
+        tris = trimesh.convex.convex_hull(piece.vertices).triangles
+        for p in points:
+            near = trimesh.triangles.closest_point(tris, np.repeat(p[None], len(tris), axis=0))
+            least = min(least, float(np.linalg.norm(near - p, axis=1).min()))
+    return least
+
+
 def caging_set_records(cm: CageMap, outer: Any = None) -> list[dict[str, Any]]:
     """Each caging set as JSON: its dispersions also as openings (input length units), and
     a formation strictly inside it (:func:`~scan2cage.cage.interior.interior_formation`).
 
-    ``outer`` (a planar C⁺ / P⁺ geometry) adds each inside formation's clearance: the
-    least distance from a finger centre to it, which every finger's surface keeps from
-    every shape of the family.
+    ``outer`` (C⁺ / P⁺: a planar geometry, or in 3D the family's outer convex pieces) adds
+    each inside formation's clearance: the least distance from a finger centre to it, which
+    every finger's surface keeps from every shape of the family.
     """
-    import shapely
-
     from scan2cage.cage.interior import interior_formation
 
     out = []
@@ -292,11 +311,45 @@ def caging_set_records(cm: CageMap, outer: Any = None) -> list[dict[str, Any]]:
         rec["min_opening"] = cm.dispersion.opening(s.min_dispersion)
         inside = interior_formation(cm, s)
         rec["inside_formation"] = inside.tolist() if inside is not None else None
-        rec["clearance"] = (float(shapely.distance(outer, shapely.points(inside)).min())
-                            if inside is not None and outer is not None and cm.dimension == 2
-                            else None)
+        rec["clearance"] = (_clearance(outer, inside)
+                            if inside is not None and outer is not None else None)
         out.append(rec)
     return out
+
+
+def caging_set_formation(cs: dict[str, Any], doc: dict[str, Any]) -> dict[str, Any] | None:
+    """Where a grasp executive sends the fingers for caging set ``cs`` (a record of
+    :func:`caging_set_records` in the result document ``doc``): the set's inside formation
+    as one 3D position per finger in metres in the log's fixed frame — planar sets at the
+    height of the plane they were caged in (``caging_space.z_m``) — with the set's openings,
+    the clearance and the finger radius.
+
+    None when the set has no formation strictly inside it: its representative has fingers
+    touching C⁺, which is no formation to send a robot to.
+    """
+    inside = cs.get("inside_formation")
+    if not inside:
+        return None
+    space = doc.get("caging_space") or {}
+    z = space.get("z_m")
+    fingers = np.asarray(inside, dtype=float)
+    if fingers.shape[1] == 2:
+        fingers = np.column_stack([fingers, np.full(len(fingers), float(z or 0.0))])
+    rec = {"frame_id": doc.get("fixed_frame"), "positions_m": fingers.tolist(),
+           "max_opening_m": cs.get("max_opening"), "min_opening_m": cs.get("min_opening"),
+           "clearance_m": cs.get("clearance"),
+           "finger_radius_m": (doc.get("finger_radius") or {}).get("value_m")}
+    if np.asarray(inside).shape[1] == 2:
+        rec["z_m"] = z
+        rec["z_source"] = space.get("z_source")
+    return rec
+
+
+def add_formations(doc: dict[str, Any]) -> None:
+    """Give every caging set of ``doc["cage"]`` its ``formation``
+    (:func:`caging_set_formation`), so a robot can read result.json without the report."""
+    for cs in (doc.get("cage") or {}).get("caging_sets", []):
+        cs["formation"] = caging_set_formation(cs, doc)
 
 
 def cage_json(cm: CageMap, inputs: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -46,6 +46,7 @@ from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
 from scan2cage.ingest.loader import log_data_kind, open_range_log, open_view_log
 from scan2cage.output import (
+    add_formations,
     cage_json,
     caging_set_records,
     commit_dir,
@@ -379,7 +380,11 @@ def _pipeline(log_path: Path, run: _Run, settings: dict[str, Any]) -> None:
         planar, z = _slice_stage(bounds, cfg, run)
     else:
         run.stage("slice", lambda: None)
-        doc["caging_space"] = {"path": "plane", "dimension": 2}
+        from scan2cage.perception.planar import scan_plane_height
+
+        z_plane, z_source = scan_plane_height(bounds.stats)  # where the plane's answers lie
+        doc["caging_space"] = {"path": "plane", "dimension": 2, "z_m": z_plane,
+                               "z_source": z_source}
     pf = _simplify_stage(planar, cfg, run)
 
     options = SolverOptions(rel_tol=cfg.rel_tol)
@@ -492,7 +497,7 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run, attachments: dict[st
                      "outer_volume_m3": bounds.outer.measure,
                      "bound_gap": (1 - bounds.inner.measure / bounds.outer.measure)
                      if bounds.outer.measure > 0 else None, "notes": family.notes}
-    doc["cage"] = _sets_summary(family_map)
+    doc["cage"] = _sets_summary(family_map, family.outer)
     doc["cage_inner"] = _sets_summary(inner_map)
     doc["cells"] = family_map.stats["cells"]
     doc["audit"] = None
@@ -579,6 +584,8 @@ def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
         try:
             _pipeline(log_path, run, settings)
             from scan2cage.report.scene_mcap import write_scene_mcap
+
+            add_formations(doc)  # each caging set's formation in the fixed frame, for robots
 
             write_scene_mcap(tmp / "scene.mcap", doc, tmp)  # the results for Foxglove
             audit = doc.get("audit")

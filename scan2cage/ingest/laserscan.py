@@ -117,4 +117,5 @@ def read_laserscan(message: Any, pose: np.ndarray, source: str,
         ranges=r * scale,
         neighbours=has_return[:-1] & has_return[1:],
         max_range=float(message.range_max),
+        height=float(np.asarray(pose, dtype=float)[2, 3]),
     )

@@ -31,6 +31,7 @@ class PlanarScan:
     neighbours: np.ndarray  # (n - 1,) bool
     max_range: float
     range_noise: np.ndarray | None = None  # (n,) per-beam noise bound ε_i; None: the global ε
+    height: float = 0.0  # z of the scan's origin in the fixed frame (the plane it lies in)
 
 
 @dataclass(frozen=True)

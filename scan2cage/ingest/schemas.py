@@ -142,6 +142,22 @@ float64 y 0
 float64 z 0
 float64 w 1
 """,
+    "geometry_msgs/Point": """\
+# The position of a point in free space.
+float64 x
+float64 y
+float64 z
+""",
+    "geometry_msgs/Pose": """\
+# A position and an orientation in free space.
+Point position
+Quaternion orientation
+""",
+    "geometry_msgs/PoseArray": """\
+# An array of poses, all in the header's frame.
+std_msgs/Header header
+Pose[] poses
+""",
     "geometry_msgs/Transform": """\
 # The transform from a child frame to its parent frame.
 Vector3 translation

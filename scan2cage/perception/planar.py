@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterable
+from typing import Any
 
 import numba
 import numpy as np
@@ -39,7 +40,7 @@ from scan2cage.perception.grid import Grid, GridSet, unknown_fraction
 from scan2cage.perception.surface import SurfaceElements, planar_surface
 from scan2cage.perception.tangent_balls import lens_centres, tilt_limits_2d
 
-__all__ = ["PlanarCarver", "fan_wedges", "planar_bounds", "scan_lenses"]
+__all__ = ["PlanarCarver", "fan_wedges", "planar_bounds", "scan_lenses", "scan_plane_height"]
 
 _MAX_STEP = math.pi / 2  # beams further apart never span a triangle
 _ANGLE_PAD = 1e-12  # radians added to each side of a cell's angular span
@@ -344,6 +345,7 @@ class PlanarCarver:
         self._surface: list[SurfaceElements] = []
         self.counts = {"scans": 0, "beams": 0, "returns": 0, "wedges_carved": 0, "lenses": 0}
         self.timings = {"free_s": 0.0, "occupied_s": 0.0, "surface_s": 0.0}
+        self._heights = [np.inf, -np.inf]  # least and greatest scan origin z seen
 
     def add(self, scan: PlanarScan) -> None:
         """Carve one scan's free wedges and mark its returns' certain cells."""
@@ -372,6 +374,7 @@ class PlanarCarver:
         cell = np.floor((pts[inside] - self.grid.origin) / self.grid.cell).astype(np.int64)
         cell = np.minimum(cell, np.asarray(self.grid.shape) - 1)
         self.returned[tuple(cell.T)] = True
+        self._heights = [min(self._heights[0], scan.height), max(self._heights[1], scan.height)]
         self.counts["scans"] += 1
         self.counts["beams"] += len(ret)
         self.counts["returns"] += int(ret.sum())
@@ -402,12 +405,33 @@ class PlanarCarver:
             "outer_area_m2": outer.measure,
             "unknown_fraction": unknown_fraction(outer.mask, inner.mask, self.grid, self.roi),
             "cells_kept_for_returns": stray,
+            # the plane the bounds lie in, in the fixed frame (the scans' origins' z)
+            "scan_plane_z_m": ({"min": self._heights[0], "max": self._heights[1]}
+                               if self.counts["scans"] else None),
             "timings_s": dict(self.timings),
         }
         surface = SurfaceElements.concatenate(self._surface, 2)
         stats["surface"] = surface.to_stats()
         return Bounds(dimension=2, roi=self.roi, inner=inner, outer=outer, assumptions=self.a,
                       points=self._sample.points(), stats=stats, surface=surface)
+
+
+def scan_plane_height(stats: dict[str, Any]) -> tuple[float, str]:
+    """The z in the fixed frame of the plane 2D bounds lie in, from their ``stats``
+    (``scan_plane_z_m``: the scans' origins), and how it was chosen — so answers in the
+    plane become full 3D positions that line up with the log.
+
+    >>> scan_plane_height({"scan_plane_z_m": {"min": 0.2, "max": 0.2}})
+    (0.2, "the scans' origins' z in the fixed frame")
+    """
+    span = stats.get("scan_plane_z_m")
+    if not span:
+        return 0.0, "no scan height recorded: z = 0"
+    lo, hi = float(span["min"]), float(span["max"])
+    if lo == hi:
+        return lo, "the scans' origins' z in the fixed frame"
+    return (lo + hi) / 2, (f"the middle of the scans' origins' z in the fixed frame "
+                           f"({lo:.6g} to {hi:.6g} m)")
 
 
 def planar_bounds(scans: Iterable[PlanarScan], roi: tuple[float, ...],
