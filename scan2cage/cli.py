@@ -188,6 +188,8 @@ def assumptions_from(args: argparse.Namespace):
         surface_continuity=args.surface_continuity is not False, voxel_size=args.voxel_size)
 
 
+_LOG_HELP = ("the recording: MCAP (.mcap), rosbag2 (.db3, or the bag's folder) or ROS 1 "
+             "(.bag)")
 _MAX_TF_GAP = ("never interpolate a pose between TF samples farther apart than this; such "
                "messages are skipped and counted (default: 1.5 × each /tf edge's median "
                "sample interval, so one dropped sample is caught)")
@@ -203,9 +205,11 @@ def _add_bounds(sub) -> None:
         "from /tf and /tf_static) and write P⁻ "
         "(certainly object) and P⁺ (not proven free) inside the region of interest: "
         "inner/outer.geojson (2D) or inner/outer.ply (3D), bounds.json (assumptions, "
-        "measures, messages used and skipped) and bounds.png. Nothing is written on failure.",
+        "measures, messages used and skipped), bounds.png and scene.mcap (the bounds, the "
+        "unknown space and the observed surface with the log's /tf, to open beside the log "
+        "in Foxglove). Nothing is written on failure.",
     )
-    p.add_argument("log", type=Path, help="the recording (.mcap)")
+    p.add_argument("log", type=Path, help=_LOG_HELP)
     p.add_argument("-o", "--output", required=True, type=Path, help="output directory; "
                    "replaced when it is empty or an earlier 'bounds' output, else refused")
     p.add_argument("--force", action="store_true", help="replace OUT even when it is not an "
@@ -231,12 +235,14 @@ def _run_bounds(args: argparse.Namespace) -> int:
     from scan2cage.bounds_any import bounds_from_log
     from scan2cage.output import prepare_output_dir
     from scan2cage.perception.pipeline import write_bounds
+    from scan2cage.report.scene_mcap import bounds_scene_doc, write_scene_mcap
 
     out = prepare_output_dir(args.output, "bounds", force=args.force)
     bounds = bounds_from_log(args.log, args.fixed_frame, args.roi, assumptions_from(args),
                              topics=args.topics, z_cut=args.z_cut, max_range=args.max_range,
                              max_tf_gap=args.max_tf_gap, progress=sys.stderr.isatty())
-    write_bounds(bounds, out)
+    write_bounds(bounds, out, extra=lambda folder: write_scene_mcap(
+        folder / "scene.mcap", bounds_scene_doc(bounds, args.log), folder, bounds))
     ingest = bounds.stats.get("ingest", {})
     skipped = ingest.get("messages_skipped_total", 0)
     kind = "multi-view " if bounds.stats.get("data_kind") == "colour" else ""
@@ -447,10 +453,12 @@ def _add_run(sub) -> None:
         "simplify → cage the family and P⁻ alone → audit against the ground truth of a "
         "synthetic log → report. Writes OUT/report.html, OUT/result.json (every parameter "
         "and assumption with its source), PNGs, the bounds, the family and the cage map "
-        "(cagemap.npz, for 'scan2cage query'). OUT is replaced only when all is written. "
+        "(cagemap.npz, for 'scan2cage query'), and scene.mcap (bounds and formations for "
+        "Foxglove; each formation also as a ROS 2 PoseArray). OUT is replaced only when "
+        "all is written. "
         "Exit status: 0 ok, 2 the log could not be processed, 3 the soundness audit failed.",
     )
-    p.add_argument("log", type=Path, help="the recording (.mcap)")
+    p.add_argument("log", type=Path, help=_LOG_HELP)
     p.add_argument("-o", "--output", required=True, type=Path, help="output directory; "
                    "replaced when it is empty or an earlier 'run' output, else refused; a "
                    "failure does not replace an earlier result: it goes to OUT.failed/")
@@ -513,7 +521,8 @@ def _add_batch(sub) -> None:
     p = sub.add_parser(
         "batch",
         help="every log in a folder tree, in parallel, resumable; then the dataset report",
-        description="Run the pipeline on every *.mcap under DIR, one folder per object in "
+        description="Run the pipeline on every *.mcap, *.db3 and *.bag under DIR, one folder "
+        "per object in "
         "OUT/objects/, in parallel processes (--jobs) or on a Dask cluster "
         "(--dask-scheduler; its workers must see the same files). Up-to-date results (same "
         "input bytes, parameters and scan2cage version) are kept; a failing log becomes a "
@@ -521,7 +530,8 @@ def _add_batch(sub) -> None:
         "it stopped. Ends with OUT/index.html. Exit status: 0 all ok, 1 some log failed, "
         "3 some soundness audit failed.",
     )
-    p.add_argument("folder", type=Path, metavar="DIR", help="folder searched for *.mcap logs")
+    p.add_argument("folder", type=Path, metavar="DIR", help="folder searched for "
+                   "*.mcap, *.db3 and *.bag logs")
     p.add_argument("-o", "--output", required=True, type=Path, help="output directory")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes, "
                    "each on one thread, the longest logs first (default 1: one process "

@@ -54,6 +54,75 @@ def test_bounds_of_a_2d_log_contain_the_truth_and_feed_cage(tmp_path, capsys):
     assert json.loads((tmp_path / "c.json").read_text())["schema"] == "scan2cage.cage/1"
 
 
+def _scene_entities(path: Path) -> dict[str, list]:
+    """topic → the messages of scene.mcap, decoded with the protobuf schemas it carries."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap.reader import make_reader
+
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            pool = descriptor_pool.DescriptorPool()
+            for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                pool.Add(fd)
+            cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+            out.setdefault(channel.topic, []).append(cls.FromString(message.data))
+    return out
+
+
+def test_bounds_also_writes_a_scene_at_the_scan_planes_height(tmp_path):
+    """scene.mcap beside the bounds: P⁺ as written, the unknown space P⁺ minus P⁻, the observed
+    surface, the log's transforms — all at the laser's height in the fixed frame (0.2 m: the
+    log's base_link → laser offset; its robot drives at z = 0)."""
+    import numpy as np
+    from shapely.geometry import Polygon
+
+    from scan2cage.report.scene_mcap import (
+        BOUNDS_TOPIC,
+        SURFACE_TOPIC,
+        TF_TOPIC,
+        UNKNOWN_TOPIC,
+    )
+
+    out = tmp_path / "b"
+    assert main(["bounds", str(STAR), "-o", str(out)]) == 0
+    got = _scene_entities(out / "scene.mcap")
+    assert set(got) == {BOUNDS_TOPIC, UNKNOWN_TOPIC, SURFACE_TOPIC, TF_TOPIC}
+    frame = json.loads((out / "bounds.json").read_text())["fixed_frame"]
+    bounds = {e.id: e for e in got[BOUNDS_TOPIC][0].entities}
+    assert set(bounds) == {"P-", "P+"} and {e.frame_id for e in bounds.values()} == {frame}
+    outer, inner = (shape(json.loads((out / f"{name}.geojson").read_text())["features"][0]
+                          ["geometry"]) for name in ("outer", "inner"))  # P⁻ empty here
+    drawn = [np.array([[q.x, q.y, q.z] for q in line.points]) for line in bounds["P+"].lines]
+    rings = [np.asarray(r.coords) for p in getattr(outer, "geoms", [outer])
+             for r in (p.exterior, *p.interiors)]
+    assert len(drawn) == len(rings)
+    for xyz, ring in zip(drawn, rings, strict=True):
+        np.testing.assert_allclose(xyz[:, :2], ring, atol=1e-12)
+        np.testing.assert_allclose(xyz[:, 2], 0.2, atol=1e-12)
+    (unknown,) = got[UNKNOWN_TOPIC][0].entities
+    tris = np.array([[q.x, q.y, q.z] for q in unknown.triangles[0].points]).reshape(-1, 3, 3)
+    np.testing.assert_allclose(tris[:, :, 2], 0.2, atol=1e-12)
+    area = sum(Polygon(t[:, :2]).area for t in tris)
+    assert area == pytest.approx(outer.area - inner.area, rel=1e-9)  # inner ⊆ outer
+    (surface,) = got[SURFACE_TOPIC][0].entities
+    lines = json.loads((out / "surface.geojson").read_text())["features"]
+    assert len(surface.lines[0].points) == 2 * sum(len(f["geometry"]["coordinates"]) - 1
+                                                   for f in lines) > 0
+    with open_log(STAR) as log:
+        tf_count = sum(len(m.message.transforms) for m in log.messages(["/tf", "/tf_static"]))
+    assert sum(len(m.transforms) for m in got[TF_TOPIC]) == tf_count == 7
+
+
+def test_bounds_help_names_every_log_format(capsys):
+    with pytest.raises(SystemExit):
+        main(["bounds", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "the recording (.mcap)" not in text  # the help before .db3/.bag were read
+    assert "rosbag2 (.db3" in text and "ROS 1 (.bag)" in text
+    assert "scene.mcap" in text
+
+
 @pytest.mark.parametrize("case", ["missing", "not_mcap", "empty_roi"])
 def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, capsys, case):
     log = {"missing": tmp_path / "nope.mcap", "not_mcap": tmp_path / "junk.mcap",

@@ -78,6 +78,7 @@ class _Run:
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[dict[str, str]] = field(default_factory=list)
     doc: dict[str, Any] = field(default_factory=dict)
+    bounds: Bounds | None = None  # the carved bounds, for scene.mcap's 3D unknown and surface
 
     def stage(self, name: str, work: Callable[[], Any]) -> Any:
         self.progress.set_description(name)
@@ -176,7 +177,7 @@ def _warn_pruned(cm: CageMap, run: _Run) -> None:
                          f"'≥ ceiling', not solved)")
 
 
-def _sets_summary(cm: CageMap | None, outer: BaseGeometry | None = None) -> dict[str, Any]:
+def _sets_summary(cm: CageMap | None, outer: Any = None) -> dict[str, Any]:
     if cm is None:
         return {"caging_sets": [], "count": 0, "best_margin": None, "stats": {}}
     sets = caging_set_records(cm, outer)
@@ -227,6 +228,7 @@ def _bounds_stage(log_path: Path, cfg: RunConfig, facts: LogFacts, run: _Run) ->
         return b
 
     bounds = run.stage("bounds", work)
+    run.bounds = bounds
     ingest = bounds.stats.get("ingest", {})
     run.doc.update({"ingest": ingest, "fixed_frame": bounds.stats.get("fixed_frame"),
                     "bounds": {k: v for k, v in bounds.stats.items() if k != "ingest"}})
@@ -587,7 +589,7 @@ def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
 
             add_formations(doc)  # each caging set's formation in the fixed frame, for robots
 
-            write_scene_mcap(tmp / "scene.mcap", doc, tmp)  # the results for Foxglove
+            write_scene_mcap(tmp / "scene.mcap", doc, tmp, run.bounds)  # for Foxglove
             audit = doc.get("audit")
             doc["status"] = "audit_failed" if audit and not audit["passed"] else "ok"
         except Exception as exc:  # a failure row, whatever broke; KeyboardInterrupt passes

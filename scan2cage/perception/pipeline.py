@@ -14,7 +14,7 @@ import resource
 import shutil
 import time
 import tracemalloc
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -129,9 +129,12 @@ def surface_geojson(surface: Any) -> dict[str, Any]:
         for seg, w in zip(surface.vertices, surface.tolerance, strict=True)]}
 
 
-def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str]) -> Path:
+def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str], *,
+                 extra: Callable[[Path], Any] | None = None) -> Path:
     """Write ``inner``/``outer`` (.geojson in 2D, .ply in 3D), ``bounds.json`` and ``bounds.png``,
     and the observed surface with each element's tolerance (``surface.geojson``, 2D).
+    ``extra`` writes more into the finished folder before it is put in place (the
+    ``bounds`` command's scene.mcap), so its failure too leaves nothing.
 
     An existing ``out_dir`` is replaced only once everything is written.
     """
@@ -165,6 +168,8 @@ def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str]) -> Path:
         }
         (tmp / "bounds.json").write_text(json.dumps(doc, indent=2, default=json_default))
         plot_bounds(bounds, tmp / "bounds.png")
+        if extra is not None:
+            extra(tmp)
         commit_dir(tmp, out, "bounds")
     except OSError as exc:  # a full disk, a folder gone read-only
         shutil.rmtree(tmp, ignore_errors=True)

@@ -42,6 +42,7 @@ from scan2cage.perception.tangent_balls import lens_centres, tilt_limits_2d
 
 __all__ = ["PlanarCarver", "fan_wedges", "planar_bounds", "scan_lenses", "scan_plane_height"]
 
+_SAME_HEIGHT = 1e-6  # m: scan origins' z closer than this are one height (float noise)
 _MAX_STEP = math.pi / 2  # beams further apart never span a triangle
 _ANGLE_PAD = 1e-12  # radians added to each side of a cell's angular span
 _BLOCK = 16  # cells per block side in the coarse-to-fine free test
@@ -423,13 +424,15 @@ def scan_plane_height(stats: dict[str, Any]) -> tuple[float, str]:
 
     >>> scan_plane_height({"scan_plane_z_m": {"min": 0.2, "max": 0.2}})
     (0.2, "the scans' origins' z in the fixed frame")
+    >>> scan_plane_height({"scan_plane_z_m": {"min": 0.1, "max": 0.3}})[1]
+    "the middle of the scans' origins' z in the fixed frame (0.1 to 0.3 m)"
     """
     span = stats.get("scan_plane_z_m")
     if not span:
         return 0.0, "no scan height recorded: z = 0"
     lo, hi = float(span["min"]), float(span["max"])
-    if lo == hi:
-        return lo, "the scans' origins' z in the fixed frame"
+    if hi - lo <= _SAME_HEIGHT:
+        return (lo + hi) / 2, "the scans' origins' z in the fixed frame"
     return (lo + hi) / 2, (f"the middle of the scans' origins' z in the fixed frame "
                            f"({lo:.6g} to {hi:.6g} m)")
 

@@ -29,7 +29,7 @@ Topics:
   the boundary of those voxels);
 * ``/scan2cage/surface`` — entity ``surface``: the observed surface elements
   (2D segments as a line list; 3D triangles, at most ``MAX_SURFACE_ELEMENTS``);
-* ``/scan2cage/caging_sets`` — entity ``set <id>`` per caging set: one sphere
+* ``/scan2cage/caging_sets`` (runs only) — entity ``set <id>`` per caging set: one sphere
   per finger (its inside formation, else its representative) and a text label;
   its metadata holds the set id, the openings, the clearance and the finger radius;
 * ``/scan2cage/set_<id>/formation`` (``foxglove.PosesInFrame``) and
@@ -186,6 +186,19 @@ def _pose_array_cdr(frame: str, stamp: int, positions: list[list[float]]) -> byt
         "poses": [{"position": {"x": float(x), "y": float(y), "z": float(z)},
                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
                   for x, y, z in positions]})
+
+
+def bounds_scene_doc(bounds: Any, log: str | os.PathLike[str]) -> dict[str, Any]:
+    """What :func:`write_scene_mcap` needs of a ``bounds`` output (which has no result.json):
+    the log, its fixed frame, the dimension and, in 2D, the z of the scans' plane."""
+    from scan2cage.perception.planar import scan_plane_height
+
+    doc: dict[str, Any] = {"log": str(log), "fixed_frame": bounds.stats.get("fixed_frame"),
+                           "dimension": bounds.dimension}
+    if bounds.dimension == 2:
+        z, source = scan_plane_height(bounds.stats)
+        doc["caging_space"] = {"path": "plane", "dimension": 2, "z_m": z, "z_source": source}
+    return doc
 
 
 def write_scene_mcap(path: str | os.PathLike[str], result_doc: dict[str, Any],
@@ -350,8 +363,9 @@ def write_scene_mcap(path: str | os.PathLike[str], result_doc: dict[str, Any],
         for topic, entity in extras.items():
             SceneUpdateChannel(topic, context=context).log(SceneUpdate(entities=[entity]),
                                                            log_time=stamp)
-        SceneUpdateChannel(SETS_TOPIC, context=context).log(
-            SceneUpdate(entities=sets), log_time=stamp)
+        if "cage" in result_doc:  # a run (a bounds output has no caging sets)
+            SceneUpdateChannel(SETS_TOPIC, context=context).log(
+                SceneUpdate(entities=sets), log_time=stamp)
         for set_id, positions, meta in formations:
             poses_topic, array_topic = formation_topics(set_id)
             PosesInFrameChannel(poses_topic, context=context, metadata=meta).log(
