@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import shapely
 from app_helpers import (
@@ -52,7 +53,9 @@ def dumbbell_run(tmp_path_factory):
 def test_run_cages_the_neck_and_every_claim_holds_for_the_true_shape(dumbbell_run):
     log, out, code, doc = dumbbell_run
     assert code == 0 and doc["status"] == "ok"
-    assert doc["caging_space"] == {"path": "plane", "dimension": 2}
+    assert doc["caging_space"] == {"path": "plane", "dimension": 2,
+                                   "z_m": pytest.approx(0.2, abs=1e-12),  # the laser's height
+                                   "z_source": "the scans' origins' z in the fixed frame"}
     sets = doc["cage"]["caging_sets"]
     assert len(sets) >= 1
     truth_doc = json.loads(read_log(log).attachments["ground_truth.geojson"][1])
@@ -81,6 +84,49 @@ def test_run_cages_the_neck_and_every_claim_holds_for_the_true_shape(dumbbell_ru
     assert audit["passed"] and audit["formations_checked"] > len(sets)
     assert audit["true_sets_found"] >= 1
     assert all(0 < v <= 1 for v in audit["margin_kept"].values())
+
+
+def test_each_formation_is_in_result_json_and_scene_mcap_in_the_fixed_frame(dumbbell_run):
+    """What a grasp executive reads: result.json's formation of each caging set — the inside
+    formation in metres, at the laser plane's height, which the saved map places in its set
+    — and the same poses as a ROS 2 PoseArray in scene.mcap (decoded by mcap-ros2-support),
+    with the clearance recomputed from family_outer.geojson."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from scan2cage.report.scene_mcap import formation_topics
+
+    _, out, _, doc = dumbbell_run
+    frame = doc["fixed_frame"]
+    family_map = load_cagemap(out / "cagemap.npz")
+    outer = shape(json.loads((out / "family_outer.geojson").read_text())["features"][0]
+                  ["geometry"])
+    with open(out / "scene.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        topics = [c.topic for c in summary.channels.values()
+                  if summary.schemas[c.schema_id].name == "geometry_msgs/msg/PoseArray"]
+        arrays = {c.topic: (m, c.metadata)
+                  for _, c, _, m in reader.iter_decoded_messages(topics=topics)}
+    sent = [s for s in doc["cage"]["caging_sets"] if s["formation"] is not None]
+    assert sent and {formation_topics(s["id"])[1] for s in sent} == set(arrays)
+    for s in doc["cage"]["caging_sets"]:
+        assert (s["formation"] is None) == (s["inside_formation"] is None)
+    for s in sent:
+        f = s["formation"]
+        xyz = np.asarray(f["positions_m"])
+        assert f["frame_id"] == frame and xyz.shape == (2, 3)
+        np.testing.assert_allclose(xyz[:, 2], 0.2, atol=1e-12)
+        q = family_map.query(xyz[:, :2])
+        assert q.caging and q.caging_set == s["id"]
+        assert f["clearance_m"] == pytest.approx(
+            shapely.distance(outer, shapely.points(xyz[:, :2])).min(), rel=1e-9)
+        assert f["clearance_m"] > 0 and f["max_opening_m"] == s["max_opening"]
+        msg, meta = arrays[formation_topics(s["id"])[1]]
+        assert msg.header.frame_id == frame
+        np.testing.assert_array_equal(
+            [[p.position.x, p.position.y, p.position.z] for p in msg.poses], xyz)
+        assert json.loads(meta["clearance_m"]) == f["clearance_m"]
 
 
 def test_every_parameter_and_assumption_says_where_it_came_from(dumbbell_run):
