@@ -182,6 +182,25 @@ def test_no_return_policy():
     check_sound(on, caps)
 
 
+def test_the_bounds_record_the_height_of_the_scans_plane():
+    """stats["scan_plane_z_m"]: the least and greatest scan origin z, which places planar
+    answers in the fixed frame (scan_plane_height); none without a scan."""
+    import dataclasses
+
+    from scan2cage.perception.planar import scan_plane_height
+
+    caps = capsules_2d([(0.0, 0.5, 0.0, 0.5, 0.05)])
+    roi = (-0.3, -0.3, 0.3, 0.3)
+    a = SensorAssumptions(voxel_size=0.01)
+    scans = [dataclasses.replace(planar_scan(np.zeros(2), caps, n_beams=90), height=h)
+             for h in (0.31, 0.29, 0.3)]
+    stats = planar_bounds(scans, roi, a).stats
+    assert stats["scan_plane_z_m"] == {"min": 0.29, "max": 0.31}
+    assert scan_plane_height(stats)[0] == pytest.approx(0.3)
+    assert "0.29 to 0.31 m" in scan_plane_height(stats)[1]
+    assert planar_bounds([], roi, a).stats["scan_plane_z_m"] is None
+
+
 def test_clockwise_scan_matches_anticlockwise():
     caps = dumbbell_caps()
     a = SensorAssumptions(range_noise=0.001, voxel_size=0.003)

@@ -49,6 +49,7 @@ def test_pose_rotates_and_moves_the_beams():
     scan = read_laserscan(scan_msg([1.0, 2.0], angle_min=0.2, increment=0.5),
                           pose((3.0, -1.0, 0.4), Rotation.from_euler("z", yaw)), "/scan#0")
     assert scan.origin.tolist() == [3.0, -1.0]
+    assert scan.height == 0.4  # the plane the scan lies in: where planar answers are put
     angles = 0.2 + yaw + np.array([0.0, 0.5])
     assert np.allclose(scan.directions, np.c_[np.cos(angles), np.sin(angles)])
     assert np.allclose(scan.ranges, [1.0, 2.0])
