@@ -104,9 +104,24 @@ def _rings(geojson_path: Path) -> list[np.ndarray]:
     return rings
 
 
+def _transform(t: Any) -> tuple[str, str, int, tuple[float, ...], tuple[float, ...]] | None:
+    """One ``TransformStamped`` (ROS 1 or 2) as (parent, child, stamp ns, translation,
+    rotation), frames without ROS 1's leading '/' as the bounds name them; None if unreadable."""
+    from scan2cage.ingest.fields import stamp_ns
+
+    try:
+        tr, q = t.transform.translation, t.transform.rotation
+        return (str(t.header.frame_id).lstrip("/"), str(t.child_frame_id).lstrip("/"),
+                stamp_ns(t.header.stamp), (float(tr.x), float(tr.y), float(tr.z)),
+                (float(q.x), float(q.y), float(q.z), float(q.w)))
+    except (AttributeError, TypeError, ValueError, InvalidInput):
+        return None
+
+
 def _log_time_and_tf(result_doc: dict[str, Any]) -> tuple[int, list[tuple[int, list[Any]]]]:
     """The input log's first message time (ns) and its /tf and /tf_static messages as
-    (log time, transforms); (0, []) when the log cannot be read any more."""
+    (log time, transforms as :func:`_transform` gives them; unreadable ones left out);
+    (0, []) when the log cannot be read any more."""
     from scan2cage.ingest.schemas import short_name
     from scan2cage.ingest.source import open_log
 
@@ -118,7 +133,8 @@ def _log_time_and_tf(result_doc: dict[str, Any]) -> tuple[int, list[tuple[int, l
             start = src.time_span_ns[0] if src.time_span_ns else 0
             topics = [t for t in ("/tf", "/tf_static") if t in src.channels and
                       short_name(src.channels[t].schema_name) == "tf2_msgs/TFMessage"]
-            tf = [(m.log_time_ns, list(m.message.transforms)) for m in src.messages(topics)]
+            tf = [(m.log_time_ns, [x for x in map(_transform, m.message.transforms) if x])
+                  for m in (src.messages(topics) if topics else ())]
     except InvalidInput:
         return 0, []
     return start, tf
@@ -380,14 +396,11 @@ def write_scene_mcap(path: str | os.PathLike[str], result_doc: dict[str, Any],
             tf_channel = FrameTransformsChannel(TF_TOPIC, context=context)
             for log_time, transforms in tf_messages:
                 tf_channel.log(FrameTransforms(transforms=[FrameTransform(
-                    timestamp=Timestamp(t.header.stamp.sec, t.header.stamp.nanosec),
-                    parent_frame_id=t.header.frame_id, child_frame_id=t.child_frame_id,
-                    translation=Vector3(x=t.transform.translation.x,
-                                        y=t.transform.translation.y,
-                                        z=t.transform.translation.z),
-                    rotation=Quaternion(x=t.transform.rotation.x, y=t.transform.rotation.y,
-                                        z=t.transform.rotation.z, w=t.transform.rotation.w))
-                    for t in transforms]), log_time=log_time)
+                    timestamp=Timestamp(t_ns // 1_000_000_000, t_ns % 1_000_000_000),
+                    parent_frame_id=parent, child_frame_id=child,
+                    translation=Vector3(x=tr[0], y=tr[1], z=tr[2]),
+                    rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+                    for parent, child, t_ns, tr, q in transforms]), log_time=log_time)
     except BaseException:
         writer.close()
         partial.unlink(missing_ok=True)
