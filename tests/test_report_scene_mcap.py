@@ -315,3 +315,19 @@ def test_3d_unknown_space_and_observed_surface_come_from_the_bounds(tmp_path, mo
     # without the Bounds (a folder alone), neither is drawn: not invented from the meshes
     got = _decoded(write_scene_mcap(tmp_path / "scene.mcap", doc, tmp_path))
     assert UNKNOWN_TOPIC not in got and SURFACE_TOPIC not in got
+
+
+def test_3d_clearance_is_the_distance_to_the_nearest_outer_piece():
+    """In 3D the clearance is measured to the family's convex outer pieces: 1 m from a unit
+    cube's face, √2 m from its edge (not the facet planes' 1 m), 0 inside a piece."""
+    from itertools import product
+
+    from scan2cage.geometry.polytope import ConvexPolytope
+    from scan2cage.output import _clearance
+
+    cube = ConvexPolytope.from_points(np.array(list(product((0.0, 1.0), repeat=3))))
+    far = ConvexPolytope.from_points(np.array(list(product((10.0, 11.0), repeat=3))))
+    assert _clearance((cube, far), np.array([[2.0, 0.5, 0.5], [0.5, 0.5, 3.0]])) == \
+        pytest.approx(1.0)
+    assert _clearance((cube, far), np.array([[2.0, 2.0, 0.5]])) == pytest.approx(2 ** 0.5)
+    assert _clearance((cube, far), np.array([[3.0, 3.0, 3.0], [0.5, 0.5, 0.5]])) == 0.0
