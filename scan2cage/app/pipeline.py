@@ -46,6 +46,7 @@ from scan2cage.errors import InvalidInput, Scan2CageError
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
 from scan2cage.output import (
+    add_formations,
     cage_json,
     caging_set_records,
     commit_dir,
@@ -77,6 +78,7 @@ class _Run:
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[dict[str, str]] = field(default_factory=list)
     doc: dict[str, Any] = field(default_factory=dict)
+    bounds: Bounds | None = None  # the carved bounds, for scene.mcap's 3D unknown and surface
 
     def stage(self, name: str, work: Callable[[], Any]) -> Any:
         self.progress.set_description(name)
@@ -155,7 +157,7 @@ def _warn_pruned(cm: CageMap, run: _Run) -> None:
                          f"'≥ ceiling', not solved)")
 
 
-def _sets_summary(cm: CageMap | None, outer: BaseGeometry | None = None) -> dict[str, Any]:
+def _sets_summary(cm: CageMap | None, outer: Any = None) -> dict[str, Any]:
     if cm is None:
         return {"caging_sets": [], "count": 0, "best_margin": None, "stats": {}}
     sets = caging_set_records(cm, outer)
@@ -206,6 +208,7 @@ def _bounds_stage(log_path: Path, cfg: RunConfig, facts: LogFacts, run: _Run) ->
         return b
 
     bounds = run.stage("bounds", work)
+    run.bounds = bounds
     ingest = bounds.stats.get("ingest", {})
     run.doc.update({"ingest": ingest, "fixed_frame": bounds.stats.get("fixed_frame"),
                     "bounds": {k: v for k, v in bounds.stats.items() if k != "ingest"}})
@@ -359,7 +362,11 @@ def _pipeline(log_path: Path, run: _Run, settings: dict[str, Any]) -> None:
         planar, z = _slice_stage(bounds, cfg, run)
     else:
         run.stage("slice", lambda: None)
-        doc["caging_space"] = {"path": "plane", "dimension": 2}
+        from scan2cage.perception.planar import scan_plane_height
+
+        z_plane, z_source = scan_plane_height(bounds.stats)  # where the plane's answers lie
+        doc["caging_space"] = {"path": "plane", "dimension": 2, "z_m": z_plane,
+                               "z_source": z_source}
     pf = _simplify_stage(planar, cfg, run)
 
     options = SolverOptions(rel_tol=cfg.rel_tol)
@@ -472,7 +479,7 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run, attachments: dict[st
                      "outer_volume_m3": bounds.outer.measure,
                      "bound_gap": (1 - bounds.inner.measure / bounds.outer.measure)
                      if bounds.outer.measure > 0 else None, "notes": family.notes}
-    doc["cage"] = _sets_summary(family_map)
+    doc["cage"] = _sets_summary(family_map, family.outer)
     doc["cage_inner"] = _sets_summary(inner_map)
     doc["cells"] = family_map.stats["cells"]
     doc["audit"] = None
@@ -560,7 +567,9 @@ def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
             _pipeline(log_path, run, settings)
             from scan2cage.report.scene_mcap import write_scene_mcap
 
-            write_scene_mcap(tmp / "scene.mcap", doc, tmp)  # the results for Foxglove
+            add_formations(doc)  # each caging set's formation in the fixed frame, for robots
+
+            write_scene_mcap(tmp / "scene.mcap", doc, tmp, run.bounds)  # for Foxglove
             audit = doc.get("audit")
             doc["status"] = "audit_failed" if audit and not audit["passed"] else "ok"
         except Exception as exc:  # a failure row, whatever broke; KeyboardInterrupt passes
