@@ -52,23 +52,78 @@ class Contact:
 def pinch_contacts(cx: CellComplex) -> list[Contact]:
     """Every pair of cells meeting in a pinch (see module docstring), with its contact."""
     tol = CONTACT_REL_TOL * float(np.max(cx.box[1] - cx.box[0]))
-    lo = np.array([c.vertices.min(axis=0) for c in cx.cells]).reshape(-1, cx.dimension)
-    hi = np.array([c.vertices.max(axis=0) for c in cx.cells]).reshape(-1, cx.dimension)
+    cells = _PaddedCells(cx.cells)
     adjacent: dict[int, set[int]] = defaultdict(set)
     for a, b in np.asarray(cx.facet_cells).reshape(-1, 2).tolist():
         adjacent[a].add(b)
         adjacent[b].add(a)
+    pairs = [(a, b) for a, b in _overlapping_boxes(cells.lo, cells.hi, tol)
+             if b not in adjacent[a]]
+    joined: dict[bytes, np.ndarray] = {}  # contact → component label of each cell around it
     out: list[Contact] = []
-    for a, b in _overlapping_boxes(lo, hi, tol):
-        if b in adjacent[a]:
-            continue
-        points = _contact_points(cx.cells[a], cx.cells[b], tol)
+    for (a, b), points in zip(pairs, cells.contact_points(pairs, tol), strict=True):
         if len(points) == 0:
             continue
-        if _joined_around(a, b, points, cx.cells, lo, hi, adjacent, tol):
+        key = np.round(points / tol).astype(np.int64).tobytes()
+        if key not in joined:
+            joined[key] = _components_around(points, cells, adjacent, tol)
+        label = joined[key]
+        if label[a] >= 0 and label[a] == label[b]:
             continue
         out.append(_contact(a, b, points, tol))
     return out
+
+
+class _PaddedCells:
+    """Every cell's vertices and inequalities in padded arrays, for tests over many at once."""
+
+    def __init__(self, cells: tuple[ConvexPolytope, ...]) -> None:
+        self.cells = cells
+        n, eta = len(cells), cells[0].dimension
+        nv = max(len(c.vertices) for c in cells)
+        nr = max(len(c.b) for c in cells)
+        self.V = np.zeros((n, nv, eta))
+        self.has_v = np.zeros((n, nv), dtype=bool)
+        self.A = np.zeros((n, nr, eta))
+        self.b = np.ones((n, nr))  # padding rows 0 · x <= 1 hold everywhere
+        for i, c in enumerate(cells):
+            self.V[i, : len(c.vertices)] = c.vertices
+            self.V[i, len(c.vertices):] = c.vertices[0]
+            self.has_v[i, : len(c.vertices)] = True
+            self.A[i, : len(c.b)] = c.A
+            self.b[i, : len(c.b)] = c.b
+        self.lo = self.V.min(axis=1)
+        self.hi = self.V.max(axis=1)
+
+    def inside(self, cell_ids: np.ndarray, points: np.ndarray, tol: float) -> np.ndarray:
+        """(len(cell_ids), k): does cell i hold point k (within tol)?"""
+        slack = np.einsum("crd,kd->ckr", self.A[cell_ids], points) - self.b[cell_ids][:, None]
+        return (slack <= tol).all(axis=2)
+
+    def contact_points(self, pairs: list[tuple[int, int]], tol: float,
+                       chunk: int = 4096) -> list[np.ndarray]:
+        """For each pair, the vertices of its two cells' intersection (``_contact_points``)."""
+        out: list[np.ndarray] = []
+        for start in range(0, len(pairs), chunk):
+            pa, pb = np.array(pairs[start: start + chunk], dtype=np.int64).reshape(-1, 2).T
+            a_in_b = self._vertices_inside(pa, pb, tol)
+            b_in_a = self._vertices_inside(pb, pa, tol)
+            touch = a_in_b.any(axis=1) | b_in_a.any(axis=1)
+            for k, (a, b) in enumerate(zip(pa, pb, strict=True)):
+                p, q = self.cells[a], self.cells[b]
+                crossing = p.dimension == 3 and not _separated_by_a_face(p, q, tol)
+                if not (touch[k] or crossing):
+                    out.append(np.zeros((0, p.dimension)))  # apart (2D: no vertex in the other)
+                    continue
+                parts = [self.V[a][a_in_b[k]], self.V[b][b_in_a[k]]]
+                if crossing:
+                    parts.append(_edge_crossings(p, q, tol))
+                out.append(_unique_points(np.concatenate(parts), tol))
+        return out
+
+    def _vertices_inside(self, of: np.ndarray, within: np.ndarray, tol: float) -> np.ndarray:
+        slack = np.einsum("prd,pvd->pvr", self.A[within], self.V[of]) - self.b[within][:, None]
+        return (slack <= tol).all(axis=2) & self.has_v[of]
 
 
 def _overlapping_boxes(lo: np.ndarray, hi: np.ndarray, tol: float) -> list[tuple[int, int]]:
@@ -92,11 +147,14 @@ def _contact_points(p: ConvexPolytope, q: ConvexPolytope, tol: float) -> np.ndar
     parts = [p.vertices[q.contains(p.vertices, tol)], q.vertices[p.contains(q.vertices, tol)]]
     if p.dimension == 3 and not _separated_by_a_face(p, q, tol):
         parts.append(_edge_crossings(p, q, tol))
-    points = np.concatenate(parts)
+    return _unique_points(np.concatenate(parts), tol)
+
+
+def _unique_points(points: np.ndarray, tol: float) -> np.ndarray:
     if len(points) == 0:
         return points
     keys = np.round(points / max(tol, 1e-300)).astype(np.int64)
-    return points[np.unique(keys, axis=0, return_index=True)[1]]
+    return points[np.sort(np.unique(keys, axis=0, return_index=True)[1])]
 
 
 def _separated_by_a_face(p: ConvexPolytope, q: ConvexPolytope, tol: float) -> bool:
@@ -134,24 +192,27 @@ def _edge_crossings(p: ConvexPolytope, q: ConvexPolytope, tol: float) -> np.ndar
     return (0.5 * (x + y))[near]
 
 
-def _joined_around(a: int, b: int, points: np.ndarray, cells: tuple[ConvexPolytope, ...],
-                   lo: np.ndarray, hi: np.ndarray, adjacent: dict[int, set[int]],
-                   tol: float) -> bool:
-    """Are a and b connected through cells containing the contact, by facets (which then
-    contain it too: a facet is its two cells' intersection)?"""
+def _components_around(points: np.ndarray, cells: _PaddedCells,
+                       adjacent: dict[int, set[int]], tol: float) -> np.ndarray:
+    """For each cell, which component of the cells containing the contact it is in (−1: it
+    does not contain it), components joined by facets (which then contain the contact too:
+    a facet is its two cells' intersection)."""
     p_lo, p_hi = points.min(axis=0), points.max(axis=0)
-    near = np.flatnonzero(((lo <= p_lo + tol) & (hi >= p_hi - tol)).all(axis=1))
-    around = {int(c) for c in near if cells[c].contains(points, tol).all()}
-    seen, stack = {a}, [a]
-    while stack:
-        c = stack.pop()
-        for d in adjacent[c]:
-            if d == b:
-                return True
-            if d in around and d not in seen:
-                seen.add(d)
-                stack.append(d)
-    return False
+    near = np.flatnonzero(((cells.lo <= p_lo + tol) & (cells.hi >= p_hi - tol)).all(axis=1))
+    around = near[cells.inside(near, points, tol).all(axis=1)]
+    label = np.full(len(cells.cells), -1, dtype=np.int64)
+    label[around] = around.max(initial=0) + 1  # unvisited
+    for c in around:
+        if label[c] <= around.max():
+            continue
+        label[c] = c
+        stack = [int(c)]
+        while stack:
+            for d in adjacent[stack.pop()]:
+                if label[d] > around.max():
+                    label[d] = c
+                    stack.append(d)
+    return label
 
 
 def _contact(a: int, b: int, points: np.ndarray, tol: float) -> Contact:
