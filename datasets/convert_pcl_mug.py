@@ -94,8 +94,9 @@ def table_frame(points: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarr
 
 
 def convert(src: str | os.PathLike[str], dst: str | os.PathLike[str],
-            margin: float = 0.03) -> dict:
-    """Write ``dst`` from the PCD ``src``; returns the scene metadata written."""
+            margin: float = 0.03, scene_metadata: bool = True) -> dict:
+    """Write ``dst`` from the PCD ``src``; returns the scene metadata (written unless
+    ``scene_metadata`` is False: a recording as a robot makes it, with no ROI)."""
     points, colours = read_organised_pcd(src)
     height, width = points.shape[:2]
     table_in_camera, mug, info = table_frame(points.reshape(-1, 3))
@@ -117,7 +118,8 @@ def convert(src: str | os.PathLike[str], dst: str | os.PathLike[str],
                      f"{info['plane_inliers']} inliers; object {info['object_points']} points",
     }
     with Ros2LogWriter(dst) as log:
-        log.add_metadata("scan2cage.scene", scene)
+        if scene_metadata:
+            log.add_metadata("scan2cage.scene", scene)
         quaternion = Rotation.from_matrix(camera_in_table[:3, :3]).as_quat()
         log.write("/tf_static", "tf2_msgs/msg/TFMessage", {"transforms": [{
             "header": {"stamp": stamp, "frame_id": "table"}, "child_frame_id": "camera",

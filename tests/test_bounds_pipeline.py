@@ -212,3 +212,37 @@ def test_real_stereo_mug_fingers_of_10_mm(pcl_mug):
     near, _ = cKDTree(corners).query(mug, distance_upper_bound=1e-9)
     on_element = np.isfinite(near).mean()
     assert len(mug) > 10_000 and on_element >= 0.9, f"{on_element:.1%} of {len(mug)} returns"
+
+
+def test_a_real_table_scene_without_a_roi_finds_the_mug(tmp_path):
+    """Without scene metadata the support plane and the objects on it are found in the
+    returns: the largest is the mug (the converter's own fit), its P⁺ holds the mug's
+    returns, and the others are listed with a warning."""
+    import sys
+
+    sys.path.insert(0, str(REPO / "datasets"))
+    from convert_pcl_mug import convert
+
+    path = tmp_path / "bare.mcap"
+    recorded = convert(REALDATA / "pcl" / "table_scene_mug_stereo_textured.pcd", path,
+                       scene_metadata=False)
+    bounds = compute_bounds(path, assumptions=PCL_MUG)
+    found = bounds.stats["scene_objects"]
+    assert abs(found["plane_z_m"]) < 0.005  # the table top is z = 0 of the table frame
+    assert found["objects"][0]["returns"] > 10 * sum(o["returns"] for o in found["objects"][1:])
+    if len(found["objects"]) > 1:
+        assert any("objects stand on" in w for w in bounds.stats["ingest"]["warnings"])
+    roi = np.asarray(found["objects"][0]["roi"])
+    hand = np.array([float(v) for v in recorded["roi"].split(",")])  # the converter's fit
+    assert np.all(np.abs(roi - hand) < 0.02)
+    assert bounds.stats["inner_volume_m3"] > 0
+    with open_range_log(path) as src:
+        frame = next(iter(src.records()))
+    ok = np.isfinite(frame.ranges)
+    hits = frame.origin + frame.ranges[ok, None] * frame.directions[ok]
+    g = bounds.outer.grid
+    lo, hi = roi[:3], roi[3:]
+    mug = np.all((hits >= lo) & (hits <= hi), axis=1) & (hits[:, 2] > found["z_cut_m"] + g.cell)
+    assert mug.sum() > 1000
+    idx = np.floor((hits[mug] - g.origin) / g.cell).astype(int)
+    assert bounds.outer.mask[tuple(idx.T)].all(), "a return of the mug lies outside P⁺"

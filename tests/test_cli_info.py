@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import json
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 from mcap.reader import make_reader
 from mcap_ros1.decoder import DecoderFactory as Ros1Factory
 from mcap_ros2.decoder import DecoderFactory as Ros2Factory
@@ -174,3 +176,20 @@ def test_an_unlimited_laser_range_is_strict_json(tmp_path, capsys):
     assert doc["sensors"]["/scan"]["range_max_m"] == [None]
     assert main(["info", str(path)]) == 0
     assert "range 0 .. inf m" in capsys.readouterr().out
+
+
+def test_the_object_on_a_synthetic_table_is_found(capsys):
+    """The depth mug stands on a table: one object, on the declared table top, whose
+    suggested ROI holds the true mug."""
+    log = TORUS.parent / "mug_depth16_ring6_table.mcap"
+    with open_log(log) as src:
+        att = {a.name: a.data for a in src.attachments()}
+    gen = json.loads(att["generation.json"])
+    mesh = trimesh.load(io.BytesIO(att["ground_truth.ply"]), file_type="ply")
+    assert main(["info", str(log), "--json"]) == 0
+    found = json.loads(capsys.readouterr().out)["returns"]["scene_objects"]
+    assert found["plane_z_m"] == pytest.approx(gen["support_plane_z_m"], abs=0.003)
+    (mug,) = found["objects"]
+    lo, hi = np.array(mug["roi"][:3]), np.array(mug["roi"][3:])
+    above = mesh.vertices[mesh.vertices[:, 2] > found["z_cut_m"]]
+    assert np.all((above >= lo) & (above <= hi))

@@ -13,7 +13,10 @@ The suggestions are starting points, not assumptions the bounds may rest on:
 * neighbour gap: ``GAP_FACTOR`` × the median distance between neighbouring
   returns of one scan (neighbouring beams in 2D, the rays' triangles in 3D),
   which grows with the scene's ranges: an indoor map gets a larger gap than
-  a tabletop object.
+  a tabletop object;
+* 3D: the objects standing on the largest horizontal plane, each with its
+  ``--roi`` and ``--z-cut`` (:mod:`~scan2cage.perception.scene_objects`; what
+  ``bounds`` and ``run`` use for the largest one when the log records no ROI).
 
 Example:
     >>> import tempfile, pathlib
@@ -43,12 +46,14 @@ from scan2cage.ingest.depthimage import DEPTH_ENCODINGS
 from scan2cage.ingest.loader import SCENE_METADATA, open_range_log
 from scan2cage.ingest.records import PlanarScan, RayBundle
 from scan2cage.ingest.source import LogSource, open_log
+from scan2cage.perception.scene_objects import find_objects
 
 __all__ = ["GAP_FACTOR", "ROI_MARGIN", "format_info", "log_info"]
 
 ROI_MARGIN = 0.1
 GAP_FACTOR = 3.0
 _SPACINGS_PER_SCAN = 2000  # neighbour distances kept per scan for the median
+_SAMPLE_PER_FRAME = 100_000  # 3D returns per frame kept to look for objects on a plane
 _SENSORS = ("sensor_msgs/LaserScan", "sensor_msgs/PointCloud2", "sensor_msgs/Image")
 
 
@@ -157,10 +162,13 @@ def _returns(path: str | os.PathLike[str], fixed_frame: str | None,
     low = high = None
     count = 0
     spacings = []
+    sample: list[np.ndarray] = []
     with open_range_log(path, fixed_frame, topics, max_range=max_range) as src:
         for record in src.records():
             points, gaps = _points_and_spacings(record)
             spacings.append(gaps)
+            if len(points) and points.shape[1] == 3:
+                sample.append(points[:: max(1, len(points) // _SAMPLE_PER_FRAME)])
             if len(points):
                 count += len(points)
                 lo, hi = points.min(axis=0), points.max(axis=0)
@@ -185,6 +193,11 @@ def _returns(path: str | os.PathLike[str], fixed_frame: str | None,
         "neighbour_spacing_median_m": median,
         "suggested_neighbour_gap_m": GAP_FACTOR * median if median else None,
     })
+    if sample:
+        try:
+            out["scene_objects"] = find_objects(np.concatenate(sample)).to_dict()
+        except InvalidInput as exc:
+            out["scene_objects"] = {"error": str(exc)}
     return out
 
 
@@ -232,6 +245,15 @@ def format_info(doc: dict[str, Any]) -> str:
             lines.append(f"  suggested --neighbour-gap={r['suggested_neighbour_gap_m']:.3g}  "
                          f"({GAP_FACTOR:g} × the median spacing of neighbouring returns, "
                          f"{r['neighbour_spacing_median_m']:.3g} m)")
+        objects = r.get("scene_objects")
+        if objects and "error" in objects:
+            lines.append(f"  objects on a support plane: none found ({objects['error']})")
+        elif objects:
+            lines.append(f"  support plane at z = {objects['plane_z_m']:.4g} m "
+                         f"(tilt {objects['tilt_deg']:.2g}°); {objects['assumption']}:")
+            for k, o in enumerate(objects["objects"]):
+                lines.append(f"    object {k + 1}: {o['returns']} returns  "
+                             f"--roi={_numbers(o['roi'])} --z-cut={objects['z_cut_m']:.4g}")
     else:
         lines.append(f"returns: none readable: {r['error']}")
     return "\n".join(lines)

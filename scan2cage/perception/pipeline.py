@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, box
 
@@ -29,12 +30,29 @@ from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.bounds import Bounds, validate_roi
 from scan2cage.perception.figure import plot_bounds
 from scan2cage.perception.planar import PlanarCarver
+from scan2cage.perception.scene_objects import SceneObjects, find_objects
 from scan2cage.perception.volume import VolumeCarver
 
 __all__ = ["BOUNDS_FORMAT_VERSION", "bound_shapes", "compute_bounds", "surface_geojson",
            "write_bounds"]
 
 BOUNDS_FORMAT_VERSION = 1
+
+
+def _objects_of(log_path, fixed_frame, topics, max_range, gap_ns,
+                max_points: int = 400_000) -> SceneObjects:
+    """The objects on the support plane among every frame's returns (``scene_objects``)."""
+    clouds = []
+    with open_range_log(log_path, fixed_frame, topics, max_range=max_range,
+                        max_tf_gap_ns=gap_ns) as src:
+        for record in src.records():
+            ok = np.isfinite(record.ranges)
+            clouds.append(record.origin + record.ranges[ok, None] * record.directions[ok])
+    points = np.concatenate(clouds) if clouds else np.zeros((0, 3))
+    if len(points) > max_points:  # an even sample is enough to find a plane and clusters
+        points = points[np.linspace(0, len(points) - 1, max_points).astype(np.int64)]
+    return find_objects(points, where=f"{log_path}: no region of interest recorded, and "
+                        f"finding the objects in the returns failed")
 
 
 def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | None = None,
@@ -45,7 +63,9 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
                    progress: bool = False) -> Bounds:
     """Stream the range data of ``log_path`` into P⁻ and P⁺ inside ``roi``.
 
-    ``roi`` defaults to the log's ``scan2cage.scene`` metadata; ``z_cut``
+    ``roi`` defaults to the log's ``scan2cage.scene`` metadata, else (3D) to the largest
+    object found on the support plane, with the plane as the height cut unless ``z_cut``
+    is given (:mod:`~scan2cage.perception.scene_objects`, recorded in the stats); ``z_cut``
     (3D) drops everything below that height (a table top); ``max_range``
     is the reach of PointCloud2 sensors, which do not say it; ``max_tf_gap``
     (seconds) the longest span between TF samples a pose may be interpolated
@@ -65,9 +85,15 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
             report = src.report
             dim = report.dimension
             box_ = roi if roi is not None else (report.scene.roi if report.scene else None)
+            scene = None
+            if box_ is None and dim == 3:  # find the objects on the support plane
+                scene = _objects_of(log_path, fixed_frame, topics, max_range, gap_ns)
+                box_ = scene.objects[0][0]
+                z_cut = scene.z_cut if z_cut is None else z_cut
             if box_ is None:
                 raise InvalidInput(f"{log_path}: no region of interest: give one (--roi) or "
-                                   f"record it in the log's scan2cage.scene metadata")
+                                   f"record it in the log's scan2cage.scene metadata "
+                                   f"(`scan2cage info` suggests one)")
             box_ = validate_roi(box_, dim)
             if dim == 2:
                 if z_cut is not None:
@@ -93,6 +119,13 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
                            f"{ingest['messages_used_total']} messages); check --roi and "
                            f"--fixed-frame")
     stats = dict(bounds.stats)
+    if scene is not None:
+        stats["scene_objects"] = scene.to_dict()
+        if len(scene.objects) > 1:
+            ingest.setdefault("warnings", []).append(
+                f"{len(scene.objects)} objects stand on the support plane; bounded the "
+                f"largest, the others' regions of interest are in bounds.json "
+                f"(scene_objects): pass one as --roi")
     stats["ingest"] = ingest
     stats["fixed_frame"] = ingest["fixed_frame"]
     stats["timings_s"] = {**stats.get("timings_s", {}), "total_s": time.perf_counter() - t0}
