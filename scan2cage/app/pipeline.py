@@ -286,6 +286,10 @@ def _cspace_stage(raw_inner: BaseGeometry, raw_outer: BaseGeometry, planar: Boun
 
 #: C⁻ area cut off by C⁺ below this share of C⁺ is float noise of the polygon operations.
 _CUT_AREA_NOISE = 1e-9
+#: CoACD's input for the 3D C⁻ may be simplified by this many voxels: a voxel mesh's
+#: staircase is an artefact of the grid that one voxel of tolerance does not remove (the
+#: torus's C⁻: 6,488 faces at 1 voxel, 3,660 at 1.7), and the parts only steer.
+_STEER_VOXELS = 2.0
 #: What a finger of radius r is in each caging space, for the result and the report.
 _FINGER_MODEL = {"plane": "discs of radius r in the scan plane",
                  "slice": "vertical cylinders of radius r through the slab",
@@ -461,10 +465,31 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run, attachments: dict[st
             raise InvalidInput(f"C⁻ is empty in 3D for finger radius {r} m")
         return write_bounds(cb, run.tmp / "cspace")
 
+    def simplify(source: Path) -> ShapeFamily:
+        """CoACD pieces of the bounds (r = 0); for r > 0, C⁻ pieces of the C⁻ mesh and C⁺ the
+        P⁺ pieces grown by r (``cspace_family_from_meshes``: no CoACD on a dilated mesh)."""
+        if r == 0:
+            return load_family(source / "inner.ply", source / "outer.ply",
+                               **cfg.mesh_options())
+        from scan2cage.geometry.cspace_mesh import cspace_family_from_meshes
+        from scan2cage.geometry.mesh import read_mesh
+        from scan2cage.geometry.simplify import SimplifyOptions
+
+        c_minus = read_mesh(source / "inner.ply")
+        # CoACD sees C⁻ simplified by two voxels (its staircase is the grid's): it only steers
+        voxel = bounds.outer.grid.cell
+        return cspace_family_from_meshes(
+            c_minus, bounds.outer.mesh(), r, SimplifyOptions(**cfg.mesh_options()),
+            c_plus=read_mesh(source / "outer.ply"),
+            steer_tolerance=_STEER_VOXELS * voxel / float(np.max(c_minus.extents)),
+            sources=(str(source / "inner.ply"), str(folder / "outer.ply")))
+
     try:
         source = run.stage("cspace", cspace)
-        family = run.stage("simplify", lambda: load_family(
-            source / "inner.ply", source / "outer.ply", **cfg.mesh_options()))
+        family = run.stage("simplify", lambda: simplify(source))
+        if family.notes.get("outer", {}).get("method", "").startswith("CoACD"):
+            run.warn("simplify", "C⁻ reaches outside P⁺ ⊕ B(r) (grown pieces): C⁺ was "
+                                 "simplified from the voxel C⁺ mesh instead")
         family_map = run.stage("cage", lambda: solve(family))
         _warn_pruned(family_map, run)
     except (Scan2CageError, ValueError) as exc:  # bad or degenerate input, not bugs

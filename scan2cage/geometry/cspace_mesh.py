@@ -40,7 +40,7 @@ from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.polytope import ConvexPolytope, hull_inequalities
 
-__all__ = ["DilatedPiece", "dilate_family", "dilate_piece"]
+__all__ = ["DilatedPiece", "cspace_family_from_meshes", "dilate_family", "dilate_piece"]
 
 _REL_MARGIN = 1e-9
 
@@ -194,3 +194,113 @@ def dilate_family(family: ShapeFamily, radius: float, *, max_facets: int = 32,
         "outer": summary(outer, "exact (farthest vertex)")}}
     return ShapeFamily(3, tuple(p for p, _ in inner), tuple(p for p, _ in outer),
                        family.inner_shape, family.outer_shape, notes)
+
+
+def cspace_family_from_meshes(c_minus: trimesh.Trimesh, p_plus: trimesh.Trimesh, radius: float,
+                              opts: Any, *, c_plus: trimesh.Trimesh | None = None,
+                              steer_tolerance: float = 0.0,
+                              tolerance: float = 0.05,
+                              sources: tuple[str, str] = ("C⁻ mesh", "P⁺ mesh")) -> ShapeFamily:
+    """The 3D C-space family of a ball finger of ``radius`` from the C⁻ mesh and P⁺'s mesh.
+
+    * C⁻: CoACD pieces proved inside the ``c_minus`` solid (``inner_pieces``), as for any
+      inner bound. CoACD's parts only steer, so it may see the mesh simplified by up to
+      ``steer_tolerance`` (a fraction of its size; e.g. one voxel, where a voxel mesh's
+      staircase is an artefact of the grid): the pieces are proved against ``c_minus``
+      itself.
+    * C⁺: CoACD pieces proved to cover the ``p_plus`` solid (``outer_pieces``), each then
+      circumscribing piece ⊕ B(r) (:func:`dilate_piece`, at most ``opts.max_facets``
+      facets): ∪ (Pᵢ ⊕ B(r)) = (∪ Pᵢ) ⊕ B(r) ⊇ P⁺ ⊕ B(r), exact outward, with no CoACD
+      on a dilated mesh.
+
+    Every C⁻ piece is then checked to lie in the union of the C⁺ pieces (exact). A C⁻
+    reaching outside P⁺ ⊕ B(r) (voxel C⁻ is only kept inside the voxel C⁺, which rounds
+    P⁺ ⊕ B(r) outwards by up to a voxel) raises InvalidGeometry — unless ``c_plus``, a
+    mesh of a C⁺ ⊇ C⁻, is given: then the C⁺ pieces are CoACD pieces proved to cover it
+    instead (as for any outer bound; noted under ``outer.method``).
+    ``opts`` is a :class:`~scan2cage.geometry.simplify.SimplifyOptions`.
+    """
+    from dataclasses import asdict, replace
+    from importlib.metadata import version
+    from time import perf_counter
+
+    from scan2cage.geometry.mesh import clean_mesh
+    from scan2cage.geometry.polyhedron import hull_polyhedron, to_convex_polytope
+    from scan2cage.geometry.simplify import (
+        check_nested,
+        coacd_parts,
+        inner_pieces,
+        outer_pieces,
+        union_volume,
+    )
+
+    if not (math.isfinite(radius) and radius > 0):
+        raise InvalidInput(f"a C-space family needs a finger radius > 0, found {radius!r}")
+    inner_solid, inner_report = clean_mesh(c_minus, source=sources[0])
+    outer_solid, outer_report = clean_mesh(p_plus, source=sources[1])
+    p_plus_volume = float(outer_solid.volume)
+    steer = replace(opts, coacd_input_tolerance=max(opts.coacd_input_tolerance,
+                                                    min(steer_tolerance, 0.49)))
+    inner_parts, inner_coacd_s = coacd_parts(inner_solid, steer)
+    outer_parts, outer_coacd_s = coacd_parts(outer_solid, opts)
+    start = perf_counter()
+    inn, inn_stats = inner_pieces(inner_solid, inner_parts, opts)
+    inner_s = perf_counter() - start
+    start = perf_counter()
+    base, out_stats = outer_pieces(outer_solid, outer_parts, opts)
+    grown = [dilate_piece(to_convex_polytope(p), radius, max_facets=opts.max_facets,
+                          tolerance=tolerance) for p in base]
+    outer_s = perf_counter() - start
+    out = [hull_polyhedron(np.asarray(d.outer.vertices, dtype=float)) for d in grown]
+    lo = np.minimum(inner_solid.bounds[0], outer_solid.bounds[0] - radius)
+    hi = np.maximum(inner_solid.bounds[1], outer_solid.bounds[1] + radius)
+    method = "P⁺ pieces grown by r"
+    try:
+        check_nested(inn, out, float(np.max(hi - lo)))
+        outer_polytopes = tuple(d.outer for d in grown)
+    except InvalidGeometry:
+        if c_plus is None:
+            raise
+        start = perf_counter()
+        outer_solid, outer_report = clean_mesh(c_plus, source="C⁺ mesh")
+        plus_parts, plus_s = coacd_parts(outer_solid, opts)
+        outer_coacd_s += plus_s
+        out, out_stats = outer_pieces(outer_solid, plus_parts, opts)
+        outer_s += perf_counter() - start
+        check_nested(inn, out, float(np.max(np.ptp(outer_solid.vertices, axis=0))))
+        method = "CoACD pieces of the C⁺ mesh (C⁻ reached outside the grown P⁺ pieces)"
+        outer_polytopes = tuple(to_convex_polytope(p) for p in out)
+    inner_volume, outer_volume = union_volume(inn), union_volume(out)
+    reference = float(clean_mesh(c_plus, source="C⁺ mesh")[0].volume if c_plus is not None
+                      else p_plus_volume)
+    notes = {
+        "simplification": "C⁻: CoACD convex pieces proved inside the C⁻ mesh; C⁺: CoACD "
+                          "pieces proved to cover the P⁺ mesh, each grown by the finger "
+                          "radius (circumscribed, exact outward)",
+        "options": asdict(opts),
+        "coacd": {"version": version("coacd"), "parts_inner": len(inner_parts),
+                  "parts_outer": len(outer_parts), "seconds": inner_coacd_s + outer_coacd_s,
+                  "inner_seconds": inner_coacd_s, "outer_seconds": outer_coacd_s,
+                  "inner_input_tolerance": steer.coacd_input_tolerance},
+        "exact_shape": False,
+        "inner": {**inn_stats, "mesh_volume": float(inner_solid.volume),
+                  "pieces_volume": inner_volume,
+                  "volume_lost": float(inner_solid.volume) - inner_volume,
+                  "fraction_lost": 1 - inner_volume / float(inner_solid.volume),
+                  "seconds": inner_s, "mesh": asdict(inner_report)},
+        "outer": {**out_stats, "method": method, "facets": [len(p.offsets) for p in out],
+                  "p_plus_mesh_volume": float(p_plus_volume),
+                  "pieces_volume": outer_volume, "seconds": outer_s,
+                  "volume_gained": outer_volume - reference,
+                  "fraction_gained": outer_volume / reference - 1,
+                  "gained_over": "the C⁺ mesh (voxel C⁺)" if c_plus is not None else
+                                 "the P⁺ mesh (not grown)",
+                  "gap_max_fraction_of_r": max(d.outer_gap for d in grown),
+                  "mesh": asdict(outer_report)},
+        "finger_radius": {"radius": float(radius), "max_facets": opts.max_facets,
+                          "tolerance": tolerance,
+                          "meaning": "C⁻ pieces inside the voxel C⁻; C⁺ pieces circumscribe "
+                                     "(P⁺ pieces ⊕ B(r))"},
+    }
+    return ShapeFamily(3, tuple(to_convex_polytope(p) for p in inn), outer_polytopes,
+                       inner_solid, outer_solid, notes)

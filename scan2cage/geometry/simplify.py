@@ -77,6 +77,7 @@ from scan2cage.geometry.simplify_options import SimplifyOptions
 
 __all__ = [
     "SimplifyOptions",
+    "check_nested",
     "circumscribed",
     "coacd_parts",
     "family_from_meshes",
@@ -552,7 +553,9 @@ def union_volume(pieces: list[Polyhedron]) -> float:
     return float(manifold3d.Manifold.batch_boolean(hulls, manifold3d.OpType.Add).volume())
 
 
-def _check_nested(inner: list[Polyhedron], outer: list[Polyhedron], scale: float) -> None:
+def check_nested(inner: list[Polyhedron], outer: list[Polyhedron], scale: float) -> None:
+    """Raise InvalidGeometry unless every inner piece lies in the union of the outer ones
+    (exact: the piece minus every outer piece, to ``REL_TOL`` × ``scale``, is empty)."""
     tol = REL_TOL * scale
     for i, piece in enumerate(inner):
         rest = _leftovers(piece, outer, tol)
@@ -588,7 +591,7 @@ def family_from_meshes(
     start = time.perf_counter()
     inn, inn_stats = inner_pieces(inner_solid, inner_parts, opts)
     inner_s = time.perf_counter() - start
-    _check_nested(inn, out, float(np.max(np.ptp(outer_solid.vertices, axis=0))))
+    check_nested(inn, out, float(np.max(np.ptp(outer_solid.vertices, axis=0))))
     inner_volume, outer_volume = union_volume(inn), union_volume(out)
     notes = {
         "simplification": "CoACD convex pieces; P⁻ pieces proved inside the inner mesh, "
