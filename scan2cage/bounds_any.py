@@ -19,7 +19,7 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
-from scan2cage.errors import InvalidGeometry
+from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.ingest.loader import log_data_kind
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.bounds import Bounds
@@ -54,6 +54,9 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
     ...
     scan2cage.errors.InvalidInput: ...: no range data (...) and no colour images (...) ...
     """
+    if not max_range > 0:  # a reach, checked here: the readers would blame the first message
+        raise InvalidInput(f"max_range must be a reach in metres > 0 (inf: unlimited), got "
+                           f"{max_range!r}")
     try:
         bounds, kind = _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut,
                                max_range, max_tf_gap, progress, multiview)

@@ -25,10 +25,39 @@ maximal dispersion (how loose the fingers may get, in squared length units).
 """
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"need at least 2 fingers, got {value}")
+def _whole_number(text: str, least: int, what: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < least:
+        raise argparse.ArgumentTypeError(f"need at least {least} {what}, got {value}")
+    return value
+
+
+def _finger_count(text: str) -> int:
+    return _whole_number(text, 2, "fingers")
+
+
+def _max_convex_hull(text: str) -> int:
+    return _whole_number(text, 1, "convex piece per bound")
+
+
+def _max_facets(text: str) -> int:
+    from scan2cage.geometry.simplify_options import MIN_FACETS
+
+    return _whole_number(text, MIN_FACETS, "facets per piece")
+
+
+def _max_range(text: str) -> float:
+    """A sensor reach: a positive number of metres, 'inf' for unlimited."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a reach in metres > 0 (inf: unlimited), "
+                                         f"got {text!r}")
     return value
 
 
@@ -77,7 +106,7 @@ def _add_cage(sub) -> None:
     p.add_argument("--inner", required=True, type=Path, help="P⁻: space certainly occupied")
     p.add_argument("--outer", type=Path, help="P⁺: space possibly occupied (default: = inner, "
                    "the shape is known exactly)")
-    p.add_argument("--fingers", required=True, type=_positive_int, help="number of fingers φ ≥ 2")
+    p.add_argument("--fingers", required=True, type=_finger_count, help="number of fingers φ ≥ 2")
     p.add_argument("--finger-radius", type=_non_negative_float, default=0.0, metavar="R",
                    help="radius of the disc (2D) fingers in input units (metres): formations "
                    "are finger centres, caged around C⁻ ⊆ P ⊕ B(R) ⊆ C⁺ (default 0: the "
@@ -148,10 +177,10 @@ def add_mesh_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
                    default=d.threshold if defaults else None, metavar="C",
                    help=f"CoACD concavity threshold in (0, 1]: smaller = more, tighter pieces "
                    f"(default {d.threshold})")
-    g.add_argument("--max-convex-hull", type=_positive_int,
+    g.add_argument("--max-convex-hull", type=_max_convex_hull,
                    default=d.max_convex_hull if defaults else None, metavar="N",
                    help=f"most convex pieces per bound (default {d.max_convex_hull})")
-    g.add_argument("--max-facets", type=_positive_int,
+    g.add_argument("--max-facets", type=_max_facets,
                    default=d.max_facets if defaults else None, metavar="F",
                    help=f"most facets per piece: fewer = fewer cells, looser bounds (default "
                    f"{d.max_facets})")
@@ -220,7 +249,7 @@ def _add_bounds(sub) -> None:
                    "supported type)")
     p.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
                    "height in the fixed frame (a table top under the object)")
-    p.add_argument("--max-range", type=float, default=float("inf"), help="reach of PointCloud2 "
+    p.add_argument("--max-range", type=_max_range, default=float("inf"), help="reach of PointCloud2 "
                    "sensors, which do not record it (default: unlimited)")
     p.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
     add_assumption_flags(p)
@@ -383,7 +412,7 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
                    "file: run parameters at the top level (names as the flags, with _), the "
                    "assumptions in an [assumptions] table; flags win")
     g = p.add_argument_group("caging")
-    g.add_argument("--fingers", type=_positive_int, help=f"number of fingers φ ≥ 2 "
+    g.add_argument("--fingers", type=_finger_count, help=f"number of fingers φ ≥ 2 "
                    f"(default {RUN_DEFAULTS['fingers']})")
     g.add_argument("--finger-radius", type=_non_negative_float, metavar="R", help=f"finger "
                    f"radius in metres: discs in 2D, vertical cylinders in a slice, spheres in 3D "
@@ -419,7 +448,7 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
                    help="read only this topic (repeatable)")
     g.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
                    "height (default: a synthetic log's declared table height)")
-    g.add_argument("--max-range", type=float, help="reach of PointCloud2 sensors (default: "
+    g.add_argument("--max-range", type=_max_range, help="reach of PointCloud2 sensors (default: "
                    "unlimited)")
     g.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
     add_mesh_flags(p, defaults=False)
@@ -522,7 +551,11 @@ def _add_batch(sub) -> None:
         "3 some soundness audit failed.",
     )
     p.add_argument("folder", type=Path, metavar="DIR", help="folder searched for *.mcap logs")
-    p.add_argument("-o", "--output", required=True, type=Path, help="output directory")
+    p.add_argument("-o", "--output", required=True, type=Path, help="output directory: "
+                   "new, empty or an earlier 'batch' output (its up-to-date results are kept), "
+                   "else refused")
+    p.add_argument("--force", action="store_true", help="write into OUT even when it holds "
+                   "other files (those named like the batch's outputs are overwritten)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes, "
                    "each on one thread, the longest logs first (default 1: one process "
                    "whose libraries use every core)")
@@ -536,7 +569,8 @@ def _run_batch(args: argparse.Namespace) -> int:
     from scan2cage.app.batch import print_summary, run_batch
 
     summary = run_batch(args.folder, args.output, _settings(args), jobs=args.jobs,
-                        dask_scheduler=args.dask_scheduler, progress=sys.stderr.isatty())
+                        dask_scheduler=args.dask_scheduler, progress=sys.stderr.isatty(),
+                        force=args.force)
     print_summary(summary)
     return summary.exit_code
 
@@ -596,7 +630,7 @@ def _add_info(sub) -> None:
     p.add_argument("--fixed-frame", help="frame of the extent (default: as for 'bounds')")
     p.add_argument("--topic", action="append", dest="topics", metavar="TOPIC",
                    help="range topic to measure (repeatable; default: as for 'bounds')")
-    p.add_argument("--max-range", type=float, default=float("inf"), help="reach of "
+    p.add_argument("--max-range", type=_max_range, default=float("inf"), help="reach of "
                    "PointCloud2 sensors, which do not record it (default: unlimited)")
     p.set_defaults(run=_run_info)
 

@@ -36,7 +36,8 @@ MAP_SCHEMA = "scan2cage.cagemap/2"  # /2: with a checksum and the scene scale
 MARKER = ".scan2cage"
 #: What an older output (written before the marker) holds: command → (file, key, value prefix).
 _LEGACY = {"run": ("result.json", "schema", "scan2cage.result/"),
-           "bounds": ("bounds.json", "format", "scan2cage.bounds")}
+           "bounds": ("bounds.json", "format", "scan2cage.bounds"),
+           "batch": ("summary.json", "schema", "scan2cage.dataset/")}
 _NAME_KEEP = 100  # bytes of a target's name kept in its temporaries' names
 
 
@@ -133,14 +134,31 @@ def prepare_output_dir(out: str | os.PathLike[str], command: str, *,
     return out
 
 
-def prepare_output_root(out: str | os.PathLike[str]) -> Path:
+def prepare_output_root(out: str | os.PathLike[str], command: str = "batch", *,
+                        force: bool = False) -> Path:
     """Check, before the computation, a folder a command adds its files to (``batch``):
-    not a file, and writable; created if missing. Its absolute path."""
+    not a file, writable, and missing, empty or an earlier output of ``command`` (see
+    :func:`is_output_of`; an interrupted older batch left its ``.locks/``) unless ``force``
+    — its files would be overwritten. Created if missing, marked as ``command``'s output.
+    Its absolute path."""
     out = Path(os.path.abspath(out))
     _check_names(out / "objects")
     if out.exists() and not out.is_dir():
         raise InvalidInput(f"{out}: exists and is not a folder; give a folder for the output")
+    if out.is_dir() and not force and not (is_output_of(out, command)
+                                           or (out / ".locks").is_dir()):
+        entries = sorted(p.name for p in out.iterdir())
+        raise InvalidInput(f"{out}: holds files that are not a scan2cage {command} output "
+                           f"({len(entries)} entries, e.g. {entries[0]!r}), which it could "
+                           f"overwrite; give a new or empty folder, or pass --force to write "
+                           f"into it")
     _check_place(out / "objects")
+    marker = out / MARKER
+    if not marker.is_file():
+        try:
+            marker.write_text(command + "\n")
+        except OSError as exc:
+            raise write_error(marker, exc) from exc
     return out
 
 

@@ -222,11 +222,12 @@ def _context() -> multiprocessing.context.BaseContext:
 
 def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *,
               jobs: int = 1, dask_scheduler: str | None = None,
-              progress: bool = False) -> BatchSummary:
+              progress: bool = False, force: bool = False) -> BatchSummary:
     """Process every log under ``root`` into ``out_dir`` and write the dataset report.
 
     ``jobs`` local processes (1: in this process), or the Dask cluster at
-    ``dask_scheduler`` (its workers must see the same file system).
+    ``dask_scheduler`` (its workers must see the same file system). ``out_dir`` must be
+    new, empty or an earlier batch output unless ``force`` (its files could be overwritten).
     """
     from tqdm import tqdm
 
@@ -236,7 +237,7 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
     logs = find_logs(root)
     if not logs:
         raise InvalidInput(f"{root}: no log ({', '.join(LOG_SUFFIXES)}) in this folder tree")
-    out = prepare_output_root(out_dir)
+    out = prepare_output_root(out_dir, "batch", force=force)
     (out / "objects").mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict[str, Any]] = {}
     todo = []

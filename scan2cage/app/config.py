@@ -30,6 +30,7 @@ from typing import Any
 
 from scan2cage.errors import InvalidInput
 from scan2cage.geometry.family import check_box_margin
+from scan2cage.geometry.simplify_options import MIN_FACETS
 from scan2cage.perception.assumptions import SensorAssumptions
 
 __all__ = [
@@ -267,6 +268,11 @@ def _check(name: str, value: Any) -> Any:
     if name in ("max_convex_hull", "max_facets") and (not isinstance(value, int)
                                                       or isinstance(value, bool) or value < 1):
         raise InvalidInput(f"{name} must be a positive integer, got {value!r}")
+    if name == "max_facets" and value < MIN_FACETS:
+        raise InvalidInput(f"max_facets must be at least {MIN_FACETS}, got {value!r}")
+    if name == "max_range" and value is not None and not value > 0:
+        raise InvalidInput(f"max_range must be a reach in metres > 0 (inf: unlimited), got "
+                           f"{value!r}")
     if name == "audit_samples" and (not isinstance(value, int) or value < 0):
         raise InvalidInput(f"audit_samples must be an integer >= 0, got {value!r}")
     if name in ("roi", "topics") and value is not None:

@@ -94,11 +94,13 @@ def clean_mesh(
         raise InvalidGeometry(f"{source}: every face is degenerate")
     _check_closed(work, source)
     before = work.face_normals.copy()
-    trimesh.repair.fix_normals(work, multibody=True)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a flat shell: 0/0 in its centre
+        trimesh.repair.fix_normals(work, multibody=True)  # of mass, refused just below
     flipped = int((np.einsum("ij,ij->i", before, work.face_normals) < 0).sum())
     _check_oriented(work, source)
     shells = work.split(only_watertight=False)
-    solid = _union(shells, source)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        solid = _union(shells, source)
     report = MeshReport(source, n_read, merged, degenerate, duplicates, flipped, len(shells),
                         len(shells) - len(solid.split(only_watertight=False)), float(solid.volume))
     return solid, report

@@ -26,6 +26,8 @@ __all__ = [
 ]
 
 _GEOJSON_GEOMETRIES = {"Polygon", "MultiPolygon", "GeometryCollection"}
+#: Coordinates from this size on are refused: squared distances of them overflow
+_LARGEST = 1e150
 
 
 def _geojson_geometries(obj: object, where: str) -> list[BaseGeometry]:
@@ -108,6 +110,9 @@ def check_polygonal(geoms: list[BaseGeometry], where: str) -> BaseGeometry:
             coords = shapely.get_coordinates(part)
             if not np.isfinite(coords).all():
                 raise InvalidGeometry(f"{where}: polygon has non-finite coordinates")
+            if np.abs(coords).max() >= _LARGEST:  # their squares would overflow
+                raise InvalidGeometry(f"{where}: polygon coordinates reach "
+                                      f"{np.abs(coords).max():.3g}; expected below {_LARGEST:g}")
             if not part.is_valid:
                 raise InvalidGeometry(f"{where}: invalid polygon: {explain_validity(part)}")
             if part.area <= 0.0:

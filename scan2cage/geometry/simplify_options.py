@@ -10,6 +10,9 @@ from dataclasses import dataclass
 
 from scan2cage.errors import InvalidInput
 
+#: Fewest facets a convex piece may be given (a cube's six)
+MIN_FACETS = 6
+
 
 @dataclass(frozen=True)
 class SimplifyOptions:
@@ -54,8 +57,9 @@ class SimplifyOptions:
         if self.resolution < 100 or self.mcts_iterations < 1:
             raise InvalidInput(f"CoACD resolution must be at least 100 and mcts_iterations at "
                                f"least 1, got {self.resolution} and {self.mcts_iterations}")
-        if self.max_facets < 6:
-            raise InvalidInput(f"max_facets must be at least 6, got {self.max_facets}")
+        if self.max_facets < MIN_FACETS:
+            raise InvalidInput(f"max_facets must be at least {MIN_FACETS}, got "
+                               f"{self.max_facets}")
         for name in ("detail", "margin", "max_grow", "coacd_input_tolerance"):
             if not 0 <= getattr(self, name) < 0.5:
                 raise InvalidInput(f"{name} must be a fraction in [0, 0.5) of the mesh's size, "

@@ -35,6 +35,9 @@ from scan2cage.ingest.tf import rotate
 
 __all__ = ["POINTFIELD_DTYPES", "cloud_points", "read_pointcloud2"]
 
+#: Largest coordinate read as a return (metres): its squared range still fits a float64
+_FARTHEST = 1e150
+
 POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
@@ -79,7 +82,9 @@ def cloud_points(message: Any) -> tuple[np.ndarray, np.ndarray]:
         strides=(row_step, 1), writeable=False)
     structured = np.ascontiguousarray(rows).view(dtype).reshape(-1)
     points = np.stack([structured[n].astype(np.float64) for n in "xyz"], axis=1)
-    valid = np.isfinite(points).all(axis=1) & (points != 0.0).any(axis=1)
+    # NaN, ±inf (ROS's "no return") and coordinates no sensor measures, whose range
+    # would overflow (FLOAT64 fields): no return, which asserts nothing (sound)
+    valid = (np.abs(points) < _FARTHEST).all(axis=1) & (points != 0.0).any(axis=1)
     return points, valid
 
 
