@@ -167,6 +167,43 @@ def test_batch_into_an_existing_file_is_refused(tmp_path, capsys, no_computation
     assert target.read_text() == "keep"
 
 
+def test_batch_into_a_folder_of_the_users_files_is_refused(tmp_path, capsys, no_computation):
+    """batch adds index.html, summary.csv, objects/… to OUT: a folder of the user's own files
+    is refused (before anything is written), unless --force."""
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / "index.html").write_text("my home page\n")
+    assert main(["batch", str(SAMPLE), "-o", str(folder)]) == 2
+    line = _one_error_line(capsys, "batch")
+    assert str(folder) in line and "--force" in line and "'index.html'" in line
+    assert sorted(p.name for p in folder.iterdir()) == ["index.html"]
+    assert (folder / "index.html").read_text() == "my home page\n"
+
+
+@pytest.mark.parametrize("earlier", ["marker", "summary", "interrupted", "forced"])
+def test_batch_goes_on_in_its_own_earlier_output(tmp_path, earlier):
+    """An earlier batch output (its marker; the summary.json or the .locks/ of an older
+    version) is accepted and marked; so is any folder with force."""
+    from scan2cage.output import prepare_output_root
+
+    out = tmp_path / "out"
+    out.mkdir()
+    if earlier == "marker":
+        (out / MARKER).write_text("batch\n")
+    elif earlier == "summary":
+        (out / "summary.json").write_text('{"schema": "scan2cage.dataset/1"}')
+    elif earlier == "interrupted":
+        (out / ".locks").mkdir()
+    else:
+        (out / "notes.txt").write_text("mine\n")
+    assert prepare_output_root(out, "batch", force=earlier == "forced") == out
+    assert (out / MARKER).read_text() == "batch\n"
+    with pytest.raises(InvalidInput, match="not a scan2cage batch output"):
+        (tmp_path / "other").mkdir()
+        (tmp_path / "other" / MARKER).write_text("run\n")  # a run output is not a batch's
+        prepare_output_root(tmp_path / "other", "batch")
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
 def test_an_unwritable_folder_is_refused(tmp_path, capsys, no_computation):
     locked = tmp_path / "locked"
