@@ -25,6 +25,7 @@ from app_helpers import (
 from scan2cage.app.batch import expected_seconds, run_batch
 from scan2cage.app.config import settings_from
 from scan2cage.cli import main
+from scan2cage.output import MARKER
 
 REPO = Path(__file__).resolve().parents[1]
 COMPARED = ("object", "dimension", "caged", "views", "caging_sets", "inner_caging_sets",
@@ -253,6 +254,7 @@ def test_logs_expected_to_take_longest_go_first(good_logs, tmp_path):
     # a stale earlier result (no fingerprint: recomputed) tells the smaller log is the slow one
     (out / "objects" / small.stem).mkdir(parents=True)
     (out / "objects" / small.stem / "result.json").write_text('{"run_time_s": 100.0}')
+    (out / MARKER).write_text("batch\n")  # an earlier batch's output, which batch goes on in
     assert expected_seconds(small, out / "objects" / small.stem / "result.json") == 100.0
     summary = run_batch(folder, out, settings_from({}), jobs=1)
     assert summary.counts["computed"] == 2
