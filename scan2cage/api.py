@@ -11,13 +11,22 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import shapely
+import shapely.geometry.polygon
 from shapely.geometry.base import BaseGeometry
 
+from scan2cage.cage.budget import (
+    AUTO_SIMPLIFY_VERTICES,
+    AUTO_TOLERANCE,
+    MAX_ROADMAP_VERTICES,
+    RATE,
+    SAY_AFTER_S,
+)
 from scan2cage.cage.cagemap import CageMap
 from scan2cage.cage.complex import CellComplex
 from scan2cage.cage.dispersion import make_dispersion
@@ -30,8 +39,8 @@ from scan2cage.geometry.planar import family_from_polygons, read_polygon
 from scan2cage.perception.cspace_planar import planar_cspace
 from scan2cage.perception.surface import SurfaceElements
 
-__all__ = ["build_complex", "cage", "cspace_family", "family_from_polygons", "load_family",
-           "read_surface"]
+__all__ = ["build_complex", "cage", "check_roadmap", "cspace_family", "family_from_polygons",
+           "fewest_cells", "load_family", "read_surface"]
 
 PLANAR_SUFFIXES = {".geojson", ".json", ".wkt"}
 MESH_SUFFIXES = {".ply", ".obj", ".stl", ".off"}
@@ -89,6 +98,8 @@ def cspace_family(inner: BaseGeometry, outer: BaseGeometry | None, finger_radius
 
 def load_family(inner: str | Path, outer: str | Path | None = None, *,
                 finger_radius: float = 0.0, surface: str | Path | None = None,
+                simplify_tolerance: float | None = 0.0,
+                inspect: Callable[[BaseGeometry], None] | None = None,
                 **mesh_options) -> ShapeFamily:
     """The family {P : P⁻ ⊆ P ⊆ P⁺} from files: GeoJSON/WKT (2D) or meshes (3D).
 
@@ -97,6 +108,12 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
     of finger centres: for disc fingers (:func:`cspace_family`), with the observed
     ``surface`` (``surface.geojson`` from ``bounds``) as extra barriers; for ball
     fingers, each convex piece dilated (:func:`~scan2cage.geometry.cspace_mesh.dilate_family`).
+    2D bounds are simplified soundly (P⁻ only shrinks, P⁺ only grows) by
+    ``simplify_tolerance`` input units; None: only bounds of more than
+    AUTO_SIMPLIFY_VERTICES vertices, by the AUTO_TOLERANCE rule; the family's
+    ``notes["simplification"]`` says what was done. ``inspect`` is called with a 2D P⁻ of
+    point fingers before its convex pieces are built, which takes minutes for 10⁵ vertices
+    (e.g. to refuse a roadmap too large with :func:`fewest_cells` and :func:`check_roadmap`).
     """
     paths = [Path(inner)] + ([Path(outer)] if outer is not None else [])
     kinds = set()
@@ -117,7 +134,16 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
         outer_shape = read_polygon(paths[1]) if outer is not None else None
         elements = read_surface(surface) if surface is not None else None
         with _naming(paths):
-            return cspace_family(inner_shape, outer_shape, r, elements)
+            simplified = _simplified(inner_shape, outer_shape, simplify_tolerance)
+            if simplified is not None:
+                inner_shape, outer_shape = simplified.inner, simplified.outer
+            if inspect is not None and r == 0 and elements is None:  # P⁻ is what is caged
+                inspect(inner_shape)
+            family = cspace_family(inner_shape, outer_shape, r, elements)
+        if simplified is not None:
+            family.notes["simplification"] = {**simplified.to_dict(),
+                                              "automatic": simplify_tolerance is None}
+        return family
     if surface is not None:
         raise InvalidInput(f"{surface}: surface barriers are read for 2D families only")
     from scan2cage.geometry.simplify import load_mesh_family
@@ -131,6 +157,74 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
 
     return dilate_family(family, r, **({"max_facets": mesh_options["max_facets"]}
                                        if mesh_options.get("max_facets") else {}))
+
+
+def _simplified(inner: BaseGeometry, outer: BaseGeometry | None, tolerance: float | None):
+    """The sound simplification of 2D bounds ``load_family`` asks for, or None."""
+    from scan2cage.app.simplify_planar import simplify_bounds, simplify_to_budget
+
+    outer = inner if outer is None else outer
+    if not outer.covers(inner):  # refused as the family is built, not hidden by shrinking
+        return None
+    if tolerance is None:
+        lo_x, lo_y, hi_x, hi_y = outer.bounds
+        size = max(hi_x - lo_x, hi_y - lo_y)
+        first, largest = AUTO_TOLERANCE
+        return simplify_to_budget(inner, outer, AUTO_SIMPLIFY_VERTICES, first * size,
+                                  largest * size)
+    return simplify_bounds(inner, outer, tolerance) if tolerance > 0 else None
+
+
+def fewest_cells(inner: BaseGeometry) -> int:
+    """A lower bound on the cells of a 2D family's complex, from its P⁻ (C⁻) ``inner`` alone.
+
+    Every corner of ``inner`` (a left turn of its counter-clockwise outline) is a reflex
+    corner of the free space around it, and a convex partition resolves at most two with
+    each cut, each cut adding a cell except the first one reaching each of the k parts (the
+    free space's holes): at least ⌈r/2⌉ + 1 − k cells for r corners. Cheap: counted before
+    the family's convex pieces are built.
+
+    >>> from shapely.geometry import box
+    >>> fewest_cells(box(0, 0, 1, 1)), build_complex(family_from_polygons(box(0, 0, 1, 1))).n_cells
+    (2, 4)
+    """
+    parts = shapely.get_parts(inner)
+    corners = 0
+    for poly in parts:
+        xy = np.asarray(shapely.geometry.polygon.orient(poly, 1.0).exterior.coords)[:-1]
+        if len(xy) < 3:
+            continue
+        a, b = np.roll(xy, 1, axis=0) - xy, np.roll(xy, -1, axis=0) - xy
+        corners += int(np.count_nonzero(b[:, 0] * a[:, 1] - b[:, 1] * a[:, 0] > 0))
+    return max((corners + 1) // 2 + 1 - len(parts), 1)
+
+
+def check_roadmap(n_cells: int, fingers: int, symmetric: bool, ceiling: float | None,
+                  limit: float = MAX_ROADMAP_VERTICES, at_least: bool = False) -> tuple[int, float]:
+    """(roadmap vertices before pruning, estimated seconds); InvalidInput when there would be
+    more than ``limit`` vertices and no ``ceiling`` prunes them (``at_least``: ``n_cells`` is
+    a lower bound, so is the count)."""
+    from scan2cage.cage.roadmap import vertex_count
+
+    count = vertex_count(n_cells, fingers, symmetric)
+    seconds = count * fingers / RATE
+    if ceiling is None and count > limit:
+        more = "at least " if at_least else ""
+        raise InvalidInput(
+            f"{fingers} fingers in {more}{n_cells} cells make a roadmap of {more}{count:.3g} "
+            f"vertices, more than the {limit:.3g} that can be solved (about "
+            f"{_duration(seconds)} and {count * (fingers + 2) * 8 / 1e9:.3g} GB); give "
+            f"--ceiling or --max-opening (vertices above it are never built), fewer fingers, "
+            f"or a larger --simplify-tolerance (2D; fewer cells)")
+    return count, seconds
+
+
+def _duration(seconds: float) -> str:
+    """'40 s', '12 min', '3.5 h', '2.1e+05 years' for an estimate."""
+    for unit, size in (("years", 3.15e7), ("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.2g} {unit}"
+    return f"{seconds:.2g} s"
 
 
 @contextmanager
@@ -163,10 +257,25 @@ def cage(
     ceiling: float | None = None,
     options: SolverOptions | None = None,
     margin: float = 0.15,
+    max_roadmap: int | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> CageMap:
     """Every caging set of ``family`` for ``fingers`` point fingers (see ``scan2cage.cage``).
 
     For fingers with a radius, cage their centres around :func:`cspace_family`.
+    ``max_roadmap``: refuse (InvalidInput, with an estimate) a roadmap of more vertices
+    without a ceiling, checked on a lower bound of the cells before the complex is built
+    and on their number after; ``progress`` receives a line per stage of a long solve.
     """
-    return solve(build_complex(family, margin), make_dispersion(dispersion, fingers), ceiling,
-                 options)
+    disp = make_dispersion(dispersion, fingers)
+    if max_roadmap is not None and family.dimension == 2:
+        check_roadmap(fewest_cells(family.inner_shape), fingers, disp.symmetric, ceiling,
+                      max_roadmap, at_least=True)
+    cx = build_complex(family, margin)
+    count, seconds = check_roadmap(cx.n_cells, fingers, disp.symmetric, ceiling,
+                                   max_roadmap if max_roadmap is not None else np.inf)
+    if progress is not None and seconds >= SAY_AFTER_S:
+        bound = "before pruning by the ceiling, " if ceiling is not None else ""
+        progress(f"{cx.n_cells} cells, {count:,} roadmap vertices ({bound}about "
+                 f"{_duration(seconds)} to solve)")
+    return solve(cx, disp, ceiling, options)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scan2cage.cage.budget import AUTO_SIMPLIFY_VERTICES, AUTO_TOLERANCE, MAX_ROADMAP_VERTICES
 from scan2cage.errors import InvalidInput, Scan2CageError
 
 __all__ = ["main"]
@@ -33,6 +34,10 @@ def _whole_number(text: str, least: int, what: str) -> int:
     if value < least:
         raise argparse.ArgumentTypeError(f"need at least {least} {what}, got {value}")
     return value
+
+
+def _roadmap_limit(text: str) -> int:
+    return _whole_number(text, 1, "roadmap vertex")
 
 
 def _finger_count(text: str) -> int:
@@ -125,6 +130,16 @@ def _add_cage(sub) -> None:
     p.add_argument("--margin", type=_box_margin, default=0.15, help=_MARGIN_HELP)
     p.add_argument("--rel-tol", type=_positive_float, default=1e-9, help="decisions d < d* are "
                    "taken as d < d* − rel_tol·scale² (default 1e-9)")
+    p.add_argument("--simplify-tolerance", type=_non_negative_float, metavar="TAU",
+                   help=f"2D: simplify the bounds by TAU input units, P⁻ only shrinking, P⁺ "
+                   f"only growing (0: off; default: only bounds of more than "
+                   f"{AUTO_SIMPLIFY_VERTICES} vertices, TAU from {AUTO_TOLERANCE[0]:g} of "
+                   f"P⁺'s size doubled until they fit, at most {AUTO_TOLERANCE[1]:g}); the "
+                   f"TAU used is printed")
+    p.add_argument("--max-roadmap", type=_roadmap_limit, default=MAX_ROADMAP_VERTICES,
+                   metavar="N", help=f"refuse, with an estimate, when the roadmap (φ-tuples "
+                   f"of cells) would have more than N vertices and no --ceiling prunes it "
+                   f"(default {MAX_ROADMAP_VERTICES:.0e}: hours and gigabytes)")
     add_mesh_flags(p, defaults=True)
     p.add_argument("--json", type=Path, help="write the result as JSON (schema "
                    "scan2cage.cage/1); '-': to standard output, instead of the summary")
@@ -249,8 +264,8 @@ def _add_bounds(sub) -> None:
                    "supported type)")
     p.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
                    "height in the fixed frame (a table top under the object)")
-    p.add_argument("--max-range", type=_max_range, default=float("inf"), help="reach of PointCloud2 "
-                   "sensors, which do not record it (default: unlimited)")
+    p.add_argument("--max-range", type=_max_range, default=float("inf"), help="reach of "
+                   "PointCloud2 sensors, which do not record it (default: unlimited)")
     p.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
     add_assumption_flags(p)
     p.set_defaults(run=_run_bounds)
@@ -285,7 +300,7 @@ def _run_bounds(args: argparse.Namespace) -> int:
 
 
 def _run_cage(args: argparse.Namespace) -> int:
-    from scan2cage.api import cage, load_family
+    from scan2cage.api import cage, check_roadmap, fewest_cells, load_family
     from scan2cage.cage.dispersion import make_dispersion
     from scan2cage.cage.solver import SolverOptions
     from scan2cage.output import (
@@ -311,11 +326,22 @@ def _run_cage(args: argparse.Namespace) -> int:
     for flag, target in targets.items():  # before the computation, which may take minutes
         if target is not None:
             prepare_output_file(target, flag, (".png",) if flag == "--plot" else ())
+
+    def refuse_early(inner) -> None:  # a roadmap too large, before the convex pieces
+        check_roadmap(fewest_cells(inner), args.fingers, dispersion.symmetric, ceiling,
+                      args.max_roadmap, at_least=True)
+
     family = load_family(args.inner, args.outer, finger_radius=args.finger_radius,
-                         surface=args.surface, threshold=args.coacd_threshold,
-                         max_convex_hull=args.max_convex_hull, max_facets=args.max_facets)
+                         surface=args.surface, simplify_tolerance=args.simplify_tolerance,
+                         inspect=refuse_early,
+                         threshold=args.coacd_threshold, max_convex_hull=args.max_convex_hull,
+                         max_facets=args.max_facets)
+    simplified = family.notes.get("simplification")
+    if simplified is not None:  # said now: the solve may take a while
+        _say(f"{_simplified_line(simplified)}; solving")
     result = cage(family, args.fingers, args.dispersion, ceiling,
-                  SolverOptions(rel_tol=args.rel_tol), margin=args.margin)
+                  SolverOptions(rel_tol=args.rel_tol), margin=args.margin,
+                  max_roadmap=args.max_roadmap, progress=_say)
     inputs = {"inner": str(args.inner), "outer": str(args.outer or args.inner),
               "surface": str(args.surface) if args.surface else None,
               "finger_radius": args.finger_radius}
@@ -335,6 +361,8 @@ def _run_cage(args: argparse.Namespace) -> int:
         print(json.dumps(doc, indent=2, allow_nan=False))
     summary = sys.stderr if to_stdout else sys.stdout
     _summary(result, summary)
+    if simplified is not None:
+        print(_simplified_line(simplified), file=summary)
     if "inner" in family.notes and "outer" in family.notes:  # a simplified mesh family
         lost, gained = family.notes["inner"], family.notes["outer"]
         print(f"simplified into {lost['pieces']} P⁻ / {gained['pieces']} P⁺ convex pieces: "
@@ -342,6 +370,20 @@ def _run_cage(args: argparse.Namespace) -> int:
               f"between neighbouring P⁻ pieces inside the mesh: {lost['largest_gap']:.3g} input "
               f"units), P⁺ gained {100 * gained['fraction_gained']:.1f} %", file=summary)
     return 0
+
+
+def _say(line: str) -> None:
+    """A progress line of a long command on stderr."""
+    print(f"scan2cage: {line}", file=sys.stderr, flush=True)
+
+
+def _simplified_line(notes: dict) -> str:
+    """What the sound 2D simplification did, with its tolerance (the flag that sets it)."""
+    how = "automatically, " if notes["automatic"] else ""
+    return (f"bounds simplified ({how}--simplify-tolerance {notes['tolerance_m']:.3g}; P⁻ "
+            f"only shrank, P⁺ only grew): P⁻ {notes['inner_vertices'][0]} → "
+            f"{notes['inner_vertices'][1]} vertices, P⁺ {notes['outer_vertices'][0]} → "
+            f"{notes['outer_vertices'][1]}" + "".join(f"; {n}" for n in notes["notes"]))
 
 
 def _plot(path: Path, family, result, args: argparse.Namespace) -> None:

@@ -38,7 +38,8 @@ from scan2cage.errors import InvalidInput
 from scan2cage.geometry.planar import fill_holes
 from scan2cage.perception.grid import GridSet
 
-__all__ = ["PlanarSimplification", "grid_polygons", "grow", "shrink", "simplify_bounds"]
+__all__ = ["PlanarSimplification", "grid_polygons", "grow", "shrink", "simplify_bounds",
+           "simplify_to_budget"]
 
 #: Offsets tried in turn, as (factor on h, join style): mitre joins first (no arc chords;
 #: outward they contain the round offset), then round joins with one segment per quarter
@@ -189,3 +190,30 @@ def simplify_bounds(inner: BaseGeometry, outer: BaseGeometry,
         inner_area_m2=(float(inner.area), float(new_in.area)),
         outer_area_m2=(float(outer.area), float(new_out.area)),
         notes=tuple(n for n in (note_in, note_out) if n))
+
+
+def simplify_to_budget(inner: BaseGeometry, outer: BaseGeometry, budget: int, start: float,
+                       largest: float) -> PlanarSimplification | None:
+    """None when ``inner`` and ``outer`` have at most ``budget`` vertices together; else
+    :func:`simplify_bounds` at τ = ``start``, 2·``start``, … up to ``largest`` (metres):
+    the first result within the budget, or the one at the largest τ tried.
+
+    The solver's work grows with the square (φ = 2) of the cell count, which follows the
+    vertex count: this is what keeps a finely sampled outline from running for hours.
+
+    >>> circle = shapely.Point(0, 0).buffer(1, quad_segs=256)
+    >>> s = simplify_to_budget(circle, circle, 200, 1e-3, 1e-2)
+    >>> s.tolerance_m, s.inner_vertices[0], s.inner_vertices[1] + s.outer_vertices[1] <= 200
+    (0.002, 1025, True)
+    >>> circle.covers(s.inner) and s.outer.covers(circle)
+    True
+    """
+    count = shapely.get_num_coordinates
+    if int(count(inner)) + int(count(outer)) <= budget:
+        return None
+    tolerance = start
+    while True:
+        s = simplify_bounds(inner, outer, tolerance)
+        if s.inner_vertices[1] + s.outer_vertices[1] <= budget or 2 * tolerance > largest:
+            return s
+        tolerance *= 2

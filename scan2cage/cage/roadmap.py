@@ -14,6 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
+from scan2cage.errors import InvalidInput
+
 __all__ = ["binomial_table", "enumerate_vertices", "index_of", "rank_of", "vertex_count"]
 
 
@@ -23,11 +25,19 @@ def vertex_count(n_cells: int, fingers: int, symmetric: bool) -> int:
 
 
 def binomial_table(n_cells: int, fingers: int) -> np.ndarray:
-    """binom[a, k] = C(a, k) for a < n+φ, k ≤ φ (int64)."""
+    """binom[a, k] = C(a, k) for a < n+φ, k ≤ φ (int64), saturated at the int64 maximum.
+
+    Ranking reads only C(t + k, k + 1) with t < n, at most C(n + φ − 1, φ) (the vertex
+    count, which must fit): the saturated entries (many fingers in few cells) are never read.
+
+    >>> int(binomial_table(4, 100)[103, 100]), int(binomial_table(4, 100)[103, 51]) == 2**63 - 1
+    (176851, True)
+    """
+    top = int(np.iinfo(np.int64).max)
     out = np.zeros((n_cells + fingers + 1, fingers + 1), dtype=np.int64)
     for a in range(out.shape[0]):
         for k in range(fingers + 1):
-            out[a, k] = math.comb(a, k)
+            out[a, k] = min(math.comb(a, k), top)
     return out
 
 
@@ -83,7 +93,15 @@ def _walk(n, phi, symmetric, W, Dcc, ceiling, out, write):
 def enumerate_vertices(
     n_cells: int, fingers: int, symmetric: bool, W: np.ndarray, Dcc: np.ndarray, ceiling: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Alive vertices (N, φ) and their ranks, sorted by rank."""
+    """Alive vertices (N, φ) and their ranks, sorted by rank.
+
+    Ranks are int64: a roadmap of 2⁶³ vertices or more (before pruning) is refused, as
+    ranking it would wrap around and mix vertices up.
+    """
+    total = vertex_count(n_cells, fingers, symmetric)
+    if total > np.iinfo(np.int64).max:
+        raise InvalidInput(f"{fingers} fingers in {n_cells} cells make a roadmap of {total:.3g} "
+                           f"vertices, too many to index (2⁶³); give fewer fingers")
     count = _walk(n_cells, fingers, symmetric, W, Dcc, ceiling, np.zeros((1, fingers), np.int64),
                   False)
     verts = np.zeros((count, fingers), dtype=np.int64)

@@ -112,7 +112,7 @@ def test_a_flat_mesh_is_refused_without_a_runtime_warning(squash):
     vertices[:, 2] *= squash
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        with pytest.raises(InvalidGeometry, match="flat.ply: the mesh encloses no volume"):
+        with pytest.raises(InvalidGeometry, match=r"flat\.ply: the mesh encloses no volume"):
             clean_mesh(trimesh.Trimesh(vertices, box.faces, process=False), source="flat.ply")
 
 

@@ -1,0 +1,21 @@
+"""How much work ``cage`` takes on unasked: the sizes it simplifies, announces or refuses.
+
+Kept apart from the solver (no imports) so the command line can state them in its help.
+"""
+
+__all__ = ["AUTO_SIMPLIFY_VERTICES", "AUTO_TOLERANCE", "MAX_ROADMAP_VERTICES", "RATE",
+           "SAY_AFTER_S"]
+
+#: 2D bounds with more vertices than this (P⁻ and P⁺ together) are simplified by default:
+#: the cells, and the solver's work with their square (φ = 2) or cube, follow the vertices
+AUTO_SIMPLIFY_VERTICES = 400
+#: (first, largest) default simplification tolerance as fractions of P⁺'s size: doubled
+#: from the first until the bounds fit AUTO_SIMPLIFY_VERTICES
+AUTO_TOLERANCE = (1e-3, 1.6e-2)
+#: Most roadmap vertices (φ-tuples of cells) solved without a ceiling: beyond, the solver
+#: runs for hours and holds gigabytes (cage --max-roadmap changes it)
+MAX_ROADMAP_VERTICES = 20_000_000
+#: Roadmap vertices × fingers solved per second, measured on one core (φ = 2 and 3, pairwise)
+RATE = 2e4
+#: Solves estimated to take longer than this (seconds) are announced with their estimate
+SAY_AFTER_S = 5.0
