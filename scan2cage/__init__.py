@@ -28,7 +28,11 @@ import types
 from importlib import import_module
 from typing import Any
 
-from scan2cage.errors import (
+from scan2cage.kernel_cache import use_user_cache
+
+use_user_cache()  # before numba is imported: compiled kernels go to the user's cache
+
+from scan2cage.errors import (  # noqa: E402
     InvalidGeometry,
     InvalidInput,
     MissingTransform,

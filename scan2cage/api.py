@@ -111,7 +111,7 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
     2D bounds are simplified soundly (P⁻ only shrinks, P⁺ only grows) by
     ``simplify_tolerance`` input units; None: only bounds of more than
     AUTO_SIMPLIFY_VERTICES vertices, by the AUTO_TOLERANCE rule; the family's
-    ``notes["simplification"]`` says what was done. ``inspect`` is called with a 2D P⁻ of
+    ``notes["bounds_simplified"]`` says what was done. ``inspect`` is called with a 2D P⁻ of
     point fingers before its convex pieces are built, which takes minutes for 10⁵ vertices
     (e.g. to refuse a roadmap too large with :func:`fewest_cells` and :func:`check_roadmap`).
     """
@@ -141,7 +141,7 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
                 inspect(inner_shape)
             family = cspace_family(inner_shape, outer_shape, r, elements)
         if simplified is not None:
-            family.notes["simplification"] = {**simplified.to_dict(),
+            family.notes["bounds_simplified"] = {**simplified.to_dict(),
                                               "automatic": simplify_tolerance is None}
         return family
     if surface is not None:

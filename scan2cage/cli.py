@@ -336,7 +336,7 @@ def _run_cage(args: argparse.Namespace) -> int:
                          inspect=refuse_early,
                          threshold=args.coacd_threshold, max_convex_hull=args.max_convex_hull,
                          max_facets=args.max_facets)
-    simplified = family.notes.get("simplification")
+    simplified = family.notes.get("bounds_simplified")
     if simplified is not None:  # said now: the solve may take a while
         _say(f"{_simplified_line(simplified)}; solving")
     result = cage(family, args.fingers, args.dispersion, ceiling,
@@ -723,9 +723,17 @@ def _join_number_lists(argv: Sequence[str]) -> list[str]:
     return out
 
 
+#: Commands that run compiled (numba) kernels: they say when those are compiled
+_COMPILING_COMMANDS = ("bounds", "cage", "run", "batch")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: run one command; errors become one line on stderr and a non-zero exit."""
     args = build_parser().parse_args(_join_number_lists(sys.argv[1:] if argv is None else argv))
+    if argv is None and args.command in _COMPILING_COMMANDS:  # the program, not a caller's test
+        from scan2cage.kernel_cache import announce_compiling
+
+        announce_compiling(f"scan2cage {args.command}")
     try:
         return args.run(args)
     except Scan2CageError as exc:

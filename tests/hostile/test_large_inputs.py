@@ -42,7 +42,7 @@ def test_a_finely_sampled_outline_is_simplified_soundly_and_said(tmp_path, capsy
     noisy = _wiggly(DUMBBELL, 3000, 2e-4)
     path = _write(tmp_path / "fine.geojson", noisy)
     family = load_family(path, simplify_tolerance=None)
-    note = family.notes["simplification"]
+    note = family.notes["bounds_simplified"]
     assert note["automatic"] and note["inner_vertices"][0] == 3001
     assert note["inner_vertices"][1] + note["outer_vertices"][1] <= 400
     assert noisy.covers(family.inner_shape) and family.outer_shape.covers(noisy)
@@ -53,7 +53,7 @@ def test_a_finely_sampled_outline_is_simplified_soundly_and_said(tmp_path, capsy
     out = capsys.readouterr().out
     assert f"--simplify-tolerance {note['tolerance_m']:.3g}; P⁻ only shrank" in out
     doc = json.loads((tmp_path / "r.json").read_text())
-    assert doc["family"]["simplification"]["tolerance_m"] == note["tolerance_m"]
+    assert doc["family"]["bounds_simplified"]["tolerance_m"] == note["tolerance_m"]
     best = max(s["max_dispersion"] for s in doc["caging_sets"])
     assert 0.95 < best <= (1 + 4e-4) ** 2  # the noisy heads are at most 1 + 2·2e-4 wide
 
@@ -61,12 +61,12 @@ def test_a_finely_sampled_outline_is_simplified_soundly_and_said(tmp_path, capsy
 def test_simplification_can_be_turned_off_or_set(tmp_path):
     noisy = _wiggly(DUMBBELL, 600, 1e-4)
     path = _write(tmp_path / "fine.geojson", noisy)
-    assert "simplification" not in load_family(path, simplify_tolerance=0.0).notes
-    assert "simplification" not in load_family(path).notes  # the API's default: as given
-    set_by_hand = load_family(path, simplify_tolerance=0.01).notes["simplification"]
+    assert "bounds_simplified" not in load_family(path, simplify_tolerance=0.0).notes
+    assert "bounds_simplified" not in load_family(path).notes  # the API's default: as given
+    set_by_hand = load_family(path, simplify_tolerance=0.01).notes["bounds_simplified"]
     assert set_by_hand["tolerance_m"] == 0.01 and not set_by_hand["automatic"]
     small = _write(tmp_path / "small.geojson", DUMBBELL)
-    assert "simplification" not in load_family(small, simplify_tolerance=None).notes
+    assert "bounds_simplified" not in load_family(small, simplify_tolerance=None).notes
 
 
 @pytest.mark.parametrize("shape", [
