@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scan2cage.cage.budget import AUTO_SIMPLIFY_VERTICES, AUTO_TOLERANCE, MAX_ROADMAP_VERTICES
 from scan2cage.cage.options import SolverOptions
 from scan2cage.errors import InvalidInput, Scan2CageError
 from scan2cage.geometry.box_margin import BOX_MARGIN, BOX_MARGIN_RANGE, check_box_margin
@@ -27,10 +28,43 @@ maximal dispersion (how loose the fingers may get, in squared length units).
 """
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"need at least 2 fingers, got {value}")
+def _whole_number(text: str, least: int, what: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < least:
+        raise argparse.ArgumentTypeError(f"need at least {least} {what}, got {value}")
+    return value
+
+
+def _roadmap_limit(text: str) -> int:
+    return _whole_number(text, 1, "roadmap vertex")
+
+
+def _finger_count(text: str) -> int:
+    return _whole_number(text, 2, "fingers")
+
+
+def _max_convex_hull(text: str) -> int:
+    return _whole_number(text, 1, "convex piece per bound")
+
+
+def _max_facets(text: str) -> int:
+    from scan2cage.geometry.simplify_options import MIN_FACETS
+
+    return _whole_number(text, MIN_FACETS, "facets per piece")
+
+
+def _max_range(text: str) -> float:
+    """A sensor reach: a positive number of metres, 'inf' for unlimited."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a reach in metres > 0 (inf: unlimited), "
+                                         f"got {text!r}")
     return value
 
 
@@ -78,7 +112,7 @@ def _add_cage(sub) -> None:
     p.add_argument("--inner", required=True, type=Path, help="P⁻: space certainly occupied")
     p.add_argument("--outer", type=Path, help="P⁺: space possibly occupied (default: = inner, "
                    "the shape is known exactly)")
-    p.add_argument("--fingers", required=True, type=_positive_int, help="number of fingers φ ≥ 2")
+    p.add_argument("--fingers", required=True, type=_finger_count, help="number of fingers φ ≥ 2")
     p.add_argument("--finger-radius", type=_non_negative_float, default=0.0, metavar="R",
                    help="radius of the disc (2D) fingers in input units (metres): formations "
                    "are finger centres, caged around C⁻ ⊆ P ⊕ B(R) ⊆ C⁺ (default 0: the "
@@ -98,6 +132,16 @@ def _add_cage(sub) -> None:
     p.add_argument("--rel-tol", type=_positive_float, default=SolverOptions.rel_tol,
                    help="decisions d < d* are taken as d < d* − rel_tol·scale² "
                    f"(default {SolverOptions.rel_tol:g})")
+    p.add_argument("--simplify-tolerance", type=_non_negative_float, metavar="TAU",
+                   help=f"2D: simplify the bounds by TAU input units, P⁻ only shrinking, P⁺ "
+                   f"only growing (0: off; default: only bounds of more than "
+                   f"{AUTO_SIMPLIFY_VERTICES} vertices, TAU from {AUTO_TOLERANCE[0]:g} of "
+                   f"P⁺'s size doubled until they fit, at most {AUTO_TOLERANCE[1]:g}); the "
+                   f"TAU used is printed")
+    p.add_argument("--max-roadmap", type=_roadmap_limit, default=MAX_ROADMAP_VERTICES,
+                   metavar="N", help=f"refuse, with an estimate, when the roadmap (φ-tuples "
+                   f"of cells) would have more than N vertices and no --ceiling prunes it "
+                   f"(default {MAX_ROADMAP_VERTICES:.0e}: hours and gigabytes)")
     add_mesh_flags(p, defaults=True)
     p.add_argument("--json", type=Path, help="write the result as JSON (schema "
                    "scan2cage.cage/1); '-': to standard output, instead of the summary")
@@ -150,10 +194,10 @@ def add_mesh_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
                    default=d.threshold if defaults else None, metavar="C",
                    help=f"CoACD concavity threshold in (0, 1]: smaller = more, tighter pieces "
                    f"(default {d.threshold})")
-    g.add_argument("--max-convex-hull", type=_positive_int,
+    g.add_argument("--max-convex-hull", type=_max_convex_hull,
                    default=d.max_convex_hull if defaults else None, metavar="N",
                    help=f"most convex pieces per bound (default {d.max_convex_hull})")
-    g.add_argument("--max-facets", type=_positive_int,
+    g.add_argument("--max-facets", type=_max_facets,
                    default=d.max_facets if defaults else None, metavar="F",
                    help=f"most facets per piece: fewer = fewer cells, looser bounds (default "
                    f"{d.max_facets})")
@@ -226,8 +270,8 @@ def _add_bounds(sub) -> None:
                    "supported type)")
     p.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
                    "height in the fixed frame (a table top under the object)")
-    p.add_argument("--max-range", type=float, default=float("inf"), help="reach of PointCloud2 "
-                   "sensors, which do not record it (default: unlimited)")
+    p.add_argument("--max-range", type=_max_range, default=float("inf"), help="reach of "
+                   "PointCloud2 sensors, which do not record it (default: unlimited)")
     p.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
     add_assumption_flags(p)
     from scan2cage.app.config import ASSUMPTION_NAMES
@@ -267,7 +311,7 @@ def _run_bounds(args: argparse.Namespace) -> int:
 
 
 def _run_cage(args: argparse.Namespace) -> int:
-    from scan2cage.api import cage, load_family
+    from scan2cage.api import cage, check_roadmap, fewest_cells, load_family
     from scan2cage.cage.dispersion import make_dispersion
     from scan2cage.output import (
         cage_json,
@@ -292,11 +336,22 @@ def _run_cage(args: argparse.Namespace) -> int:
     for flag, target in targets.items():  # before the computation, which may take minutes
         if target is not None:
             prepare_output_file(target, flag, (".png",) if flag == "--plot" else ())
+
+    def refuse_early(inner) -> None:  # a roadmap too large, before the convex pieces
+        check_roadmap(fewest_cells(inner), args.fingers, dispersion.symmetric, ceiling,
+                      args.max_roadmap, at_least=True)
+
     family = load_family(args.inner, args.outer, finger_radius=args.finger_radius,
-                         surface=args.surface, threshold=args.coacd_threshold,
-                         max_convex_hull=args.max_convex_hull, max_facets=args.max_facets)
+                         surface=args.surface, simplify_tolerance=args.simplify_tolerance,
+                         inspect=refuse_early,
+                         threshold=args.coacd_threshold, max_convex_hull=args.max_convex_hull,
+                         max_facets=args.max_facets)
+    simplified = family.notes.get("bounds_simplified")
+    if simplified is not None:  # said now: the solve may take a while
+        _say(f"{_simplified_line(simplified)}; solving")
     result = cage(family, args.fingers, args.dispersion, ceiling,
-                  SolverOptions(rel_tol=args.rel_tol), margin=args.margin)
+                  SolverOptions(rel_tol=args.rel_tol), margin=args.margin,
+                  max_roadmap=args.max_roadmap, progress=_say)
     inputs = {"inner": str(args.inner), "outer": str(args.outer or args.inner),
               "surface": str(args.surface) if args.surface else None,
               "finger_radius": args.finger_radius}
@@ -316,6 +371,8 @@ def _run_cage(args: argparse.Namespace) -> int:
         print(json.dumps(doc, indent=2, allow_nan=False))
     summary = sys.stderr if to_stdout else sys.stdout
     _summary(result, summary)
+    if simplified is not None:
+        print(_simplified_line(simplified), file=summary)
     if "inner" in family.notes and "outer" in family.notes:  # a simplified mesh family
         lost, gained = family.notes["inner"], family.notes["outer"]
         print(f"simplified into {lost['pieces']} P⁻ / {gained['pieces']} P⁺ convex pieces: "
@@ -323,6 +380,20 @@ def _run_cage(args: argparse.Namespace) -> int:
               f"between neighbouring P⁻ pieces inside the mesh: {lost['largest_gap']:.3g} input "
               f"units), P⁺ gained {100 * gained['fraction_gained']:.1f} %", file=summary)
     return 0
+
+
+def _say(line: str) -> None:
+    """A progress line of a long command on stderr."""
+    print(f"scan2cage: {line}", file=sys.stderr, flush=True)
+
+
+def _simplified_line(notes: dict) -> str:
+    """What the sound 2D simplification did, with its tolerance (the flag that sets it)."""
+    how = "automatically, " if notes["automatic"] else ""
+    return (f"bounds simplified ({how}--simplify-tolerance {notes['tolerance_m']:.3g}; P⁻ "
+            f"only shrank, P⁺ only grew): P⁻ {notes['inner_vertices'][0]} → "
+            f"{notes['inner_vertices'][1]} vertices, P⁺ {notes['outer_vertices'][0]} → "
+            f"{notes['outer_vertices'][1]}" + "".join(f"; {n}" for n in notes["notes"]))
 
 
 def _plot(path: Path, family, result, args: argparse.Namespace) -> None:
@@ -393,7 +464,7 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
                    "file: run parameters at the top level (names as the flags, with _), the "
                    "assumptions in an [assumptions] table; flags win")
     g = p.add_argument_group("caging")
-    g.add_argument("--fingers", type=_positive_int, help=f"number of fingers φ ≥ 2 "
+    g.add_argument("--fingers", type=_finger_count, help=f"number of fingers φ ≥ 2 "
                    f"(default {RUN_DEFAULTS['fingers']})")
     g.add_argument("--finger-radius", type=_non_negative_float, metavar="R", help=f"finger "
                    f"radius in metres: discs in 2D, vertical cylinders in a slice, spheres in 3D "
@@ -429,7 +500,7 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
                    help="read only this topic (repeatable)")
     g.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
                    "height (default: a synthetic log's declared table height)")
-    g.add_argument("--max-range", type=float, help="reach of PointCloud2 sensors (default: "
+    g.add_argument("--max-range", type=_max_range, help="reach of PointCloud2 sensors (default: "
                    "unlimited)")
     g.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
     add_mesh_flags(p, defaults=False)
@@ -536,7 +607,11 @@ def _add_batch(sub) -> None:
     )
     p.add_argument("folder", type=Path, metavar="DIR", help="folder searched for "
                    "*.mcap, *.db3 and *.bag logs")
-    p.add_argument("-o", "--output", required=True, type=Path, help="output directory")
+    p.add_argument("-o", "--output", required=True, type=Path, help="output directory: "
+                   "new, empty or an earlier 'batch' output (its up-to-date results are kept), "
+                   "else refused")
+    p.add_argument("--force", action="store_true", help="write into OUT even when it holds "
+                   "other files (those named like the batch's outputs are overwritten)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="parallel processes, "
                    "each on one thread, the longest logs first (default 1: one process "
                    "whose libraries use every core)")
@@ -550,7 +625,8 @@ def _run_batch(args: argparse.Namespace) -> int:
     from scan2cage.app.batch import print_summary, run_batch
 
     summary = run_batch(args.folder, args.output, _settings(args), jobs=args.jobs,
-                        dask_scheduler=args.dask_scheduler, progress=sys.stderr.isatty())
+                        dask_scheduler=args.dask_scheduler, progress=sys.stderr.isatty(),
+                        force=args.force)
     print_summary(summary)
     return summary.exit_code
 
@@ -610,7 +686,7 @@ def _add_info(sub) -> None:
     p.add_argument("--fixed-frame", help="frame of the extent (default: as for 'bounds')")
     p.add_argument("--topic", action="append", dest="topics", metavar="TOPIC",
                    help="range topic to measure (repeatable; default: as for 'bounds')")
-    p.add_argument("--max-range", type=float, default=float("inf"), help="reach of "
+    p.add_argument("--max-range", type=_max_range, default=float("inf"), help="reach of "
                    "PointCloud2 sensors, which do not record it (default: unlimited)")
     p.set_defaults(run=_run_info)
 
@@ -661,9 +737,17 @@ def _join_number_lists(argv: Sequence[str]) -> list[str]:
     return out
 
 
+#: Commands that run compiled (numba) kernels: they say when those are compiled
+_COMPILING_COMMANDS = ("bounds", "cage", "run", "batch")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: run one command; errors become one line on stderr and a non-zero exit."""
     args = build_parser().parse_args(_join_number_lists(sys.argv[1:] if argv is None else argv))
+    if argv is None and args.command in _COMPILING_COMMANDS:  # the program, not a caller's test
+        from scan2cage.kernel_cache import announce_compiling
+
+        announce_compiling(f"scan2cage {args.command}")
     try:
         return args.run(args)
     except Scan2CageError as exc:
