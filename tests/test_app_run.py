@@ -33,7 +33,7 @@ from synthetic_helpers import read_log
 
 from scan2cage.api import cage, family_from_polygons
 from scan2cage.app.batch import run_batch
-from scan2cage.app.config import settings_from
+from scan2cage.app.config import _PLANAR_CELL_PER_RHO, settings_from
 from scan2cage.app.htmlpage import fmt
 from scan2cage.cli import main
 from scan2cage.output import load_cagemap
@@ -138,7 +138,7 @@ def test_every_parameter_and_assumption_says_where_it_came_from(dumbbell_run):
     assert a["min_feature_radius"] == {"value": 0.012, "source":
                                        "log (generation.json min_feature_radius_m)"}
     assert a["voxel_size"]["source"].startswith("derived")
-    assert math.isclose(a["voxel_size"]["value"], 0.2 * 0.012)
+    assert math.isclose(a["voxel_size"]["value"], _PLANAR_CELL_PER_RHO * 0.012)
     assert set(doc["fingerprint"]) == {"input_sha256", "settings_sha256", "scan2cage_version",
                                        "digest"}
     assert set(doc["timings_s"]) >= {"ingest", "bounds", "simplify", "cage", "cage_inner",

@@ -279,13 +279,15 @@ def test_colliding_stamps_with_their_own_poses_are_refused_or_skipped(tmp_path):
 def test_max_tf_gap_flag_and_config_reach_the_ingest_report(tmp_path):
     path = write(tmp_path / "dropped.mcap", frames(f5=[scan_write(5)]))
     out = tmp_path / "b"
-    assert main(["bounds", str(path), "-o", str(out),
-                 "--max-tf-gap", "0.25"]) == 0
+    # accepting the gap interpolates a wrong pose; with the log's 1 mm noise bound that is
+    # refused as contradictory (tested above), so a looser noise lets the bounds be written
+    loose = ["--range-noise", "0.004"]
+    assert main(["bounds", str(path), "-o", str(out), "--max-tf-gap", "0.25", *loose]) == 0
     doc = json.loads((out / "bounds.json").read_text())
     assert doc["ingest"]["parameters"]["tf_max_gap_ns"] == 250_000_000
     assert doc["ingest"]["parameters"]["tf_max_gap_source"] == "given"
     assert doc["ingest"]["messages_skipped_total"] == 0
-    assert main(["bounds", str(path), "-o", str(out)]) == 0
+    assert main(["bounds", str(path), "-o", str(out), *loose]) == 0
     assert json.loads((out / "bounds.json").read_text())["ingest"]["messages_skipped_total"] == 1
     # run / batch: flag > config file, validated, in the recorded parameters
     toml = tmp_path / "c.toml"
