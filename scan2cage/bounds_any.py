@@ -32,7 +32,8 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
                     assumptions: SensorAssumptions | None = None, *,
                     topics: Sequence[str] | None = None, z_cut: float | None = None,
                     max_range: float = math.inf, max_tf_gap: float | None = None,
-                    progress: bool = False, multiview: Any = None) -> Bounds:
+                    progress: bool = False, multiview: Any = None,
+                    scene_object: int = 1) -> Bounds:
     """P⁻ and P⁺ of the object in ``roi`` from whatever the log holds.
 
     ``roi`` and ``fixed_frame`` default to the log's ``scan2cage.scene``
@@ -40,9 +41,10 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
     ``max_tf_gap`` (seconds; None: derived from the log's TF rate) bounds pose
     interpolation for both. ``max_range`` and ``progress`` apply to range data, ``multiview`` (a
     :class:`~scan2cage.multiview.pipeline.MultiviewOptions`) to colour logs;
-    ``z_cut`` to both (3D). Raises :class:`~scan2cage.errors.InvalidInput`
-    when the log has neither usable range data nor colour images with a
-    CameraInfo, naming each topic and why.
+    ``z_cut`` to both (3D); ``scene_object`` picks which object on the support plane is
+    bounded (1: the largest) when a 3D range log records no ROI. Raises
+    :class:`~scan2cage.errors.InvalidInput` when the log has neither usable range data
+    nor colour images with a CameraInfo, naming each topic and why.
 
     >>> import tempfile, pathlib
     >>> from scan2cage.ingest.writer import Ros2LogWriter
@@ -59,7 +61,7 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
                            f"{max_range!r}")
     try:
         bounds, kind = _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut,
-                               max_range, max_tf_gap, progress, multiview)
+                               max_range, max_tf_gap, progress, multiview, scene_object)
     except InvalidGeometry as exc:  # e.g. scans contradicting the assumptions: name the log
         if str(log_path) in str(exc):
             raise
@@ -68,7 +70,7 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
 
 
 def _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut, max_range, max_tf_gap,
-            progress, multiview) -> tuple[Bounds, str]:
+            progress, multiview, scene_object) -> tuple[Bounds, str]:
     """``bounds_from_log``'s work: the bounds and the log's kind of data."""
     kind = log_data_kind(log_path, topics)
     if kind == "range":
@@ -77,7 +79,7 @@ def _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut, max_range, m
         bounds = compute_bounds(log_path, roi=roi, fixed_frame=fixed_frame,
                                 assumptions=assumptions, topics=topics, z_cut=z_cut,
                                 max_range=max_range, max_tf_gap=max_tf_gap,
-                                progress=progress)
+                                progress=progress, scene_object=scene_object)
     else:
         from scan2cage.multiview.pipeline import MultiviewOptions, multiview_bounds
 

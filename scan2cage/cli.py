@@ -236,6 +236,21 @@ def _bounds_assumptions(args: argparse.Namespace):
 
 _LOG_HELP = ("the recording: MCAP (.mcap), rosbag2 (.db3, or the bag's folder) or ROS 1 "
              "(.bag)")
+_OBJECT_HELP = ("3D logs that record no region of interest: bound object K of those found "
+                "standing on the largest horizontal plane, largest first (default 1; `info` "
+                "lists them)")
+
+
+def _object_number(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an object number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"objects are numbered from 1, got {value}")
+    return value
+
+
 _MAX_TF_GAP = ("never interpolate a pose between TF samples farther apart than this; such "
                "messages are skipped and counted (default: 1.5 × each /tf edge's median "
                "sample interval, so one dropped sample is caught)")
@@ -273,6 +288,8 @@ def _add_bounds(sub) -> None:
     p.add_argument("--max-range", type=_max_range, default=float("inf"), help="reach of "
                    "PointCloud2 sensors, which do not record it (default: unlimited)")
     p.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
+    p.add_argument("--object", type=_object_number, default=1, dest="scene_object",
+                   metavar="K", help=_OBJECT_HELP)
     add_assumption_flags(p)
     from scan2cage.app.config import ASSUMPTION_NAMES
 
@@ -289,7 +306,8 @@ def _run_bounds(args: argparse.Namespace) -> int:
     out = prepare_output_dir(args.output, "bounds", force=args.force)
     bounds = bounds_from_log(args.log, args.fixed_frame, args.roi, _bounds_assumptions(args),
                              topics=args.topics, z_cut=args.z_cut, max_range=args.max_range,
-                             max_tf_gap=args.max_tf_gap, progress=sys.stderr.isatty())
+                             max_tf_gap=args.max_tf_gap, progress=sys.stderr.isatty(),
+                             scene_object=args.scene_object)
     write_bounds(bounds, out, extra=lambda folder: write_scene_mcap(
         folder / "scene.mcap", bounds_scene_doc(bounds, args.log), folder, bounds))
     ingest = bounds.stats.get("ingest", {})
@@ -503,6 +521,8 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-range", type=_max_range, help="reach of PointCloud2 sensors (default: "
                    "unlimited)")
     g.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
+    g.add_argument("--object", type=_object_number, dest="scene_object", metavar="K",
+                   help=_OBJECT_HELP)
     add_mesh_flags(p, defaults=False)
     add_assumption_flags(p)
     p.set_defaults(**{name: None for name in (*RUN_DEFAULTS, *ASSUMPTION_NAMES)})

@@ -246,3 +246,10 @@ def test_a_real_table_scene_without_a_roi_finds_the_mug(tmp_path):
     assert mug.sum() > 1000
     idx = np.floor((hits[mug] - g.origin) / g.cell).astype(int)
     assert bounds.outer.mask[tuple(idx.T)].all(), "a return of the mug lies outside P⁺"
+    # every other object can be asked for by its number; one beyond the last is refused
+    n = len(found["objects"])
+    if n > 1:
+        second = compute_bounds(path, assumptions=PCL_MUG, scene_object=2)
+        assert list(second.roi) == pytest.approx(found["objects"][1]["roi"])
+    with pytest.raises(InvalidInput, match=f"object {n + 1} asked for, but {n} stand"):
+        compute_bounds(path, assumptions=PCL_MUG, scene_object=n + 1)

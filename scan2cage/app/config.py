@@ -62,6 +62,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "z_cut": None,
     "max_range": math.inf,
     "max_tf_gap": None,  # seconds; None: derived per /tf edge from the log's TF rate
+    "scene_object": 1,  # 3D logs without a ROI: which object on the support plane (1: largest)
     "audit": True,
     "audit_samples": 6,  # sampled formations per caging set, besides the representative
     "coacd_threshold": 0.05,  # 3D caging: CoACD concavity threshold (SimplifyOptions)
@@ -204,6 +205,7 @@ class RunConfig:
     z_cut: float | None
     max_range: float
     max_tf_gap: float | None
+    scene_object: int
     audit: bool
     audit_samples: int
     coacd_threshold: float
@@ -277,6 +279,10 @@ def _check(name: str, value: Any) -> Any:
     if name == "max_range" and value is not None and not value > 0:
         raise InvalidInput(f"max_range must be a reach in metres > 0 (inf: unlimited), got "
                            f"{value!r}")
+    if name == "scene_object" and (not isinstance(value, int) or isinstance(value, bool)
+                                   or value < 1):
+        raise InvalidInput(f"scene_object must be an integer >= 1 (1: the largest object), "
+                           f"got {value!r}")
     if name == "audit_samples" and (not isinstance(value, int) or value < 0):
         raise InvalidInput(f"audit_samples must be an integer >= 0, got {value!r}")
     if name in ("roi", "topics") and value is not None:

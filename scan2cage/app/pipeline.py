@@ -98,7 +98,8 @@ def _bounds(log_path: Path, cfg: RunConfig, facts: LogFacts) -> Bounds:
 
     return bounds_from_log(log_path, cfg.fixed_frame, cfg.roi, cfg.assumptions,
                            topics=cfg.topics, max_range=cfg.max_range, max_tf_gap=cfg.max_tf_gap,
-                           z_cut=cfg.z_cut if facts.dimension == 3 else None)
+                           z_cut=cfg.z_cut if facts.dimension == 3 else None,
+                           scene_object=cfg.scene_object)
 
 
 def _slice_height(bounds: Bounds, cfg: RunConfig) -> tuple[float, str]:

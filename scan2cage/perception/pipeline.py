@@ -60,12 +60,13 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
                    assumptions: SensorAssumptions | None = None,
                    topics: Sequence[str] | None = None, z_cut: float | None = None,
                    max_range: float = math.inf, max_tf_gap: float | None = None,
-                   progress: bool = False) -> Bounds:
+                   progress: bool = False, scene_object: int = 1) -> Bounds:
     """Stream the range data of ``log_path`` into P⁻ and P⁺ inside ``roi``.
 
-    ``roi`` defaults to the log's ``scan2cage.scene`` metadata, else (3D) to the largest
-    object found on the support plane, with the plane as the height cut unless ``z_cut``
-    is given (:mod:`~scan2cage.perception.scene_objects`, recorded in the stats); ``z_cut``
+    ``roi`` defaults to the log's ``scan2cage.scene`` metadata, else (3D) to object
+    ``scene_object`` (1: the largest) of those found on the support plane, with the
+    plane as the height cut unless ``z_cut`` is given
+    (:mod:`~scan2cage.perception.scene_objects`, recorded in the stats); ``z_cut``
     (3D) drops everything below that height (a table top); ``max_range``
     is the reach of PointCloud2 sensors, which do not say it; ``max_tf_gap``
     (seconds) the longest span between TF samples a pose may be interpolated
@@ -88,7 +89,10 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
             scene = None
             if box_ is None and dim == 3:  # find the objects on the support plane
                 scene = _objects_of(log_path, fixed_frame, topics, max_range, gap_ns)
-                box_ = scene.objects[0][0]
+                if not 1 <= scene_object <= len(scene.objects):
+                    raise InvalidInput(f"{log_path}: object {scene_object} asked for, but "
+                                       f"{len(scene.objects)} stand on the support plane")
+                box_ = scene.objects[scene_object - 1][0]
                 z_cut = scene.z_cut if z_cut is None else z_cut
             if box_ is None:
                 raise InvalidInput(f"{log_path}: no region of interest: give one (--roi) or "
@@ -123,9 +127,9 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
         stats["scene_objects"] = scene.to_dict()
         if len(scene.objects) > 1:
             ingest.setdefault("warnings", []).append(
-                f"{len(scene.objects)} objects stand on the support plane; bounded the "
-                f"largest, the others' regions of interest are in bounds.json "
-                f"(scene_objects): pass one as --roi")
+                f"{len(scene.objects)} objects stand on the support plane; bounded object "
+                f"{scene_object} (1: the largest); the others' regions of interest are in "
+                f"bounds.json (scene_objects): pass --object K or one as --roi")
     stats["ingest"] = ingest
     stats["fixed_frame"] = ingest["fixed_frame"]
     stats["timings_s"] = {**stats.get("timings_s", {}), "total_s": time.perf_counter() - t0}
