@@ -764,6 +764,9 @@ _COMPILING_COMMANDS = ("bounds", "cage", "run", "batch")
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: run one command; errors become one line on stderr and a non-zero exit."""
     args = build_parser().parse_args(_join_number_lists(sys.argv[1:] if argv is None else argv))
+    from scan2cage.kernel_cache import quiet_numba_threading
+
+    quiet_numba_threading()
     if argv is None and args.command in _COMPILING_COMMANDS:  # the program, not a caller's test
         from scan2cage.kernel_cache import announce_compiling
 

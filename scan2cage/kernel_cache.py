@@ -15,7 +15,16 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["announce_compiling", "default_cache_dir", "use_user_cache"]
+__all__ = ["announce_compiling", "default_cache_dir", "quiet_numba_threading", "use_user_cache"]
+
+
+def quiet_numba_threading() -> None:
+    """Silence numba's warning that the installed TBB is too old for its TBB threading layer:
+    it then uses another layer, and the user can do nothing about it (said once per process
+    on stderr before every command's output otherwise)."""
+    import warnings
+
+    warnings.filterwarnings("ignore", message=r".*TBB threading layer requires TBB")
 
 
 def default_cache_dir() -> Path:

@@ -37,6 +37,7 @@ from typing import Any
 from scan2cage.app.fingerprint import fingerprint, stored_fingerprint
 from scan2cage.errors import InvalidInput
 from scan2cage.ingest.source import ROSBAG_SUFFIXES
+from scan2cage.kernel_cache import quiet_numba_threading
 from scan2cage.output import prepare_output_root, temp_prefix
 
 __all__ = ["BatchSummary", "expected_seconds", "find_logs", "print_summary", "process_object",
@@ -207,6 +208,7 @@ def _worker_start() -> None:
     """Worker start-up: SIGINT ignored (a terminal's Ctrl-C reaches every process; the batch
     stops its workers itself), one thread per library pool unless the user set a number."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    quiet_numba_threading()
     for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
     import numba
