@@ -14,7 +14,7 @@ import shapely
 from shapely.geometry import Point, box
 
 from scan2cage.api import build_complex, family_from_polygons
-from scan2cage.cage.contacts import CONTACT_REL_TOL, _contact_points, pinch_contacts
+from scan2cage.cage.contacts import CONTACT_REL_TOL, _PaddedCells, pinch_contacts
 from scan2cage.cage.dispersion import make_dispersion
 from scan2cage.cage.reference import reference_dstar
 from scan2cage.cage.solver import solve
@@ -25,6 +25,10 @@ from scan2cage.geometry.polytope import ConvexPolytope
 def _cuboid(lo, size=(1.0, 1.0, 1.0)) -> ConvexPolytope:
     corners = np.array(list(itertools.product((0, 1), repeat=3)), dtype=float)
     return ConvexPolytope.from_points(np.asarray(lo, float) + corners * np.asarray(size))
+
+
+def _contact_points(p, q, tol):
+    return _PaddedCells((p, q)).contact_points([(0, 1)], tol)[0]
 
 
 def _assert_equals_reference(cx, fingers):

@@ -102,7 +102,8 @@ class _PaddedCells:
 
     def contact_points(self, pairs: list[tuple[int, int]], tol: float,
                        chunk: int = 4096) -> list[np.ndarray]:
-        """For each pair, the vertices of its two cells' intersection (``_contact_points``)."""
+        """For each pair, the vertices of its two cells' intersection (empty when apart): the
+        vertices of one inside the other and, in 3D, where their edges cross (module doc)."""
         out: list[np.ndarray] = []
         for start in range(0, len(pairs), chunk):
             pa, pb = np.array(pairs[start: start + chunk], dtype=np.int64).reshape(-1, 2).T
@@ -140,14 +141,6 @@ def _overlapping_boxes(lo: np.ndarray, hi: np.ndarray, tol: float) -> list[tuple
         for j in others[ok]:
             pairs.append((int(min(i, j)), int(max(i, j))))
     return pairs
-
-
-def _contact_points(p: ConvexPolytope, q: ConvexPolytope, tol: float) -> np.ndarray:
-    """The vertices of p ∩ q for convex p, q with disjoint interiors (empty if apart)."""
-    parts = [p.vertices[q.contains(p.vertices, tol)], q.vertices[p.contains(q.vertices, tol)]]
-    if p.dimension == 3 and not _separated_by_a_face(p, q, tol):
-        parts.append(_edge_crossings(p, q, tol))
-    return _unique_points(np.concatenate(parts), tol)
 
 
 def _unique_points(points: np.ndarray, tol: float) -> np.ndarray:
