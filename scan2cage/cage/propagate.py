@@ -22,7 +22,7 @@ import heapq
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from numba.typed import List
 
 from scan2cage.cage.kernels import PolytopeArrays, pairwise_element
@@ -225,23 +225,30 @@ def relax(graph, dstar, final, vheap, n, b_key, b_w, lb):
             heapq.heappush(vheap, (cand, np.int64(w)))
 
 
+@njit(cache=True, parallel=True)
+def _lower_bounds(b_elem, n, tab, atol, rtol, lb):
+    """Certified lower bounds of the batch's first n elements, on every thread numba has
+    (the elements are independent; the search around them stays sequential)."""
+    eta = tab.center.shape[1]
+    for i in prange(n):
+        X = np.empty((b_elem.shape[1], eta))
+        lb[i] = pairwise_element(b_elem[i], tab, atol, rtol, X)[0]
+
+
 @njit(cache=True)
 def run_pairwise(graph, tab, atol, rtol, dstar, final, vheap, eheap, lazy, counters):
     """The whole search with the compiled pairwise kernel solving every batch."""
     phi = graph.verts.shape[1]
-    eta = tab.center.shape[1]
     b_key = np.empty(BATCH)
     b_u = np.empty(BATCH, dtype=np.int64)
     b_w = np.empty(BATCH, dtype=np.int64)
     b_elem = np.empty((BATCH, phi), dtype=np.int64)
     lb = np.empty(BATCH)
-    X = np.empty((phi, eta))
     while True:
         n = advance(graph, dstar, final, vheap, eheap, lazy, counters, b_key, b_u, b_w, b_elem)
         if n == 0:
             return
-        for i in range(n):
-            lb[i] = pairwise_element(b_elem[i], tab, atol, rtol, X)[0]
+        _lower_bounds(b_elem, n, tab, atol, rtol, lb)
         relax(graph, dstar, final, vheap, n, b_key, b_w, lb)
 
 
