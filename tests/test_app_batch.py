@@ -153,6 +153,7 @@ def test_ctrl_c_stops_the_batch_and_leaves_only_complete_results(good_logs, tmp_
     assert time.monotonic() - t0 < 10, "the batch went on after Ctrl-C"
     assert proc.returncode == 130 and "interrupted" in err
     assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert "leaked semaphore" not in err, err
     docs = [json.loads(p.read_text()) for p in (out / "objects").glob("*/result.json")]
     assert 1 <= len(docs) < len(good_logs)
     assert all(d["status"] == "ok" for d in docs)  # no failure row for interrupted objects

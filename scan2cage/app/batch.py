@@ -206,9 +206,19 @@ def _crash_row(exc: BaseException, log: str, out_root: str, name: str,
 
 def _worker_start() -> None:
     """Worker start-up: SIGINT ignored (a terminal's Ctrl-C reaches every process; the batch
-    stops its workers itself), one thread per library pool unless the user set a number."""
+    stops its workers itself), one thread per library pool unless the user set a number,
+    no process-shared locks a terminated worker would leak."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     quiet_numba_threading()
+    # tqdm, and numba's thread pool when the start method has "fork" in its name, make a
+    # multiprocessing lock (a named semaphore) in each worker; a worker stopped by
+    # terminate() cannot release it, and the resource tracker reports it leaked
+    import threading
+
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())
+    multiprocessing.set_start_method("spawn", force=True)  # this worker starts no process
     for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
     import numba
