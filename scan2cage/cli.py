@@ -646,7 +646,7 @@ def _run_batch(args: argparse.Namespace) -> int:
 
     summary = run_batch(args.folder, args.output, _settings(args), jobs=args.jobs,
                         dask_scheduler=args.dask_scheduler, progress=sys.stderr.isatty(),
-                        force=args.force)
+                        lines=not sys.stderr.isatty(), force=args.force)
     print_summary(summary)
     return summary.exit_code
 

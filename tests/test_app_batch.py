@@ -261,3 +261,17 @@ def test_logs_expected_to_take_longest_go_first(good_logs, tmp_path):
     assert summary.counts["computed"] == 2
     stamps = _stamps(out)
     assert stamps[small.stem][1] < stamps[large.stem][1]
+
+
+def test_without_a_terminal_each_finished_log_is_a_line_on_stderr(tmp_path, capsys):
+    """A batch run from a script or CI shows no bar but one line per finished log."""
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    (folder / "a.mcap").write_bytes(b"\x89MCAP0")  # damaged: fails fast
+    (folder / "b.mcap").write_bytes(b"not a log at all")
+    assert main(["batch", str(folder), "-o", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.startswith("batch: ")]
+    assert len(lines) == 2
+    assert lines[-1].startswith("batch: 2/2 ") and all(line.endswith(": failed") for line in lines)
+    assert {line.split()[2].rstrip(":") for line in lines} == {"a", "b"}

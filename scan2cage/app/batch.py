@@ -204,6 +204,28 @@ def _crash_row(exc: BaseException, log: str, out_root: str, name: str,
     return _row(doc, name, "computed")
 
 
+class _Progress:
+    """A tqdm bar on a terminal (``bar``), else (``lines``) one line per finished log on
+    stderr, else nothing."""
+
+    def __init__(self, total: int, bar: bool, lines: bool) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, disable=not bar, unit="log", desc="batch")
+        self.lines = lines and not bar
+        self.total, self.count = total, 0
+
+    def done(self, name: str, row: dict[str, Any]) -> None:
+        self.count += 1
+        self.bar.update(1)
+        if self.lines:
+            print(f"batch: {self.count}/{self.total} {name}: {row.get('status', '?')}",
+                  file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def _worker_start() -> None:
     """Worker start-up: SIGINT ignored (a terminal's Ctrl-C reaches every process; the batch
     stops its workers itself), one thread per library pool unless the user set a number,
@@ -234,15 +256,16 @@ def _context() -> multiprocessing.context.BaseContext:
 
 def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *,
               jobs: int = 1, dask_scheduler: str | None = None,
-              progress: bool = False, force: bool = False) -> BatchSummary:
+              progress: bool = False, lines: bool = False,
+              force: bool = False) -> BatchSummary:
     """Process every log under ``root`` into ``out_dir`` and write the dataset report.
 
     ``jobs`` local processes (1: in this process), or the Dask cluster at
     ``dask_scheduler`` (its workers must see the same file system). ``out_dir`` must be
     new, empty or an earlier batch output unless ``force`` (its files could be overwritten).
+    ``progress``: a bar on stderr; else ``lines``: one line per finished log (for logs of a
+    batch that runs without a terminal).
     """
-    from tqdm import tqdm
-
     t0 = time.perf_counter()
     if jobs < 1:
         raise InvalidInput(f"--jobs must be at least 1, got {jobs}")
@@ -261,7 +284,7 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
             todo.append((name, path))
     todo.sort(key=lambda item: -expected_seconds(item[1], out / "objects" / item[0]
                                                  / "result.json"))
-    bar = tqdm(total=len(todo), disable=not progress, unit="log", desc="batch")
+    bar = _Progress(len(todo), progress, lines)
     args = {name: (str(path), str(out), name, settings, fps[name]) for name, path in todo}
     try:
         if dask_scheduler:
@@ -269,7 +292,7 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
         elif jobs == 1 or len(todo) <= 1:
             for name in args:
                 rows[name] = process_object(*args[name])
-                bar.update(1)
+                bar.done(name, rows[name])
         else:
             _run_pool(args, jobs, rows, bar, out / "objects")
     finally:
@@ -308,7 +331,7 @@ def _run_pool(args: dict[str, tuple], jobs: int, rows: dict[str, dict[str, Any]]
     for name in suspects:
         for exc in _pool_round([name], 1, args, rows, bar, objects).values():
             rows[name] = _crash_row(exc, *args[name])
-            bar.update(1)
+            bar.done(name, rows[name])
 
 
 def _pool_round(names: list[str], jobs: int, args: dict[str, tuple],
@@ -326,7 +349,7 @@ def _pool_round(names: list[str], jobs: int, args: dict[str, tuple],
                 broken[name] = exc
                 continue
             rows[name] = future.result() if exc is None else _crash_row(exc, *args[name])
-            bar.update(1)
+            bar.done(name, rows[name])
     except BaseException:  # Ctrl-C: stop every worker now, then remove what they left
         _stop_workers(pool)
         for name in names:
@@ -380,7 +403,7 @@ def _dask(args: dict[str, tuple], address: str, rows: dict[str, dict[str, Any]],
                 rows[name] = future.result()
             else:
                 rows[name] = _crash_row(future.exception(), *args[name])
-            bar.update(1)
+            bar.done(name, rows[name])
 
 
 def print_summary(summary: BatchSummary, stream: Any = None) -> None:
