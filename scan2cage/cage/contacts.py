@@ -193,16 +193,17 @@ def _components_around(points: np.ndarray, cells: _PaddedCells,
     p_lo, p_hi = points.min(axis=0), points.max(axis=0)
     near = np.flatnonzero(((cells.lo <= p_lo + tol) & (cells.hi >= p_hi - tol)).all(axis=1))
     around = near[cells.inside(near, points, tol).all(axis=1)]
+    holds = np.zeros(len(cells.cells), dtype=bool)
+    holds[around] = True
     label = np.full(len(cells.cells), -1, dtype=np.int64)
-    label[around] = around.max(initial=0) + 1  # unvisited
     for c in around:
-        if label[c] <= around.max():
+        if label[c] >= 0:
             continue
         label[c] = c
         stack = [int(c)]
         while stack:
             for d in adjacent[stack.pop()]:
-                if label[d] > around.max():
+                if holds[d] and label[d] < 0:
                     label[d] = c
                     stack.append(d)
     return label
