@@ -28,9 +28,10 @@ import types
 from importlib import import_module
 from typing import Any
 
-from scan2cage.kernel_cache import use_user_cache
+from scan2cage.kernel_cache import sleeping_openmp_waits, use_user_cache
 
 use_user_cache()  # before numba is imported: compiled kernels go to the user's cache
+sleeping_openmp_waits()  # before libgomp is loaded: idle solver threads must not spin
 
 from scan2cage.errors import (  # noqa: E402
     InvalidGeometry,

@@ -15,7 +15,27 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["announce_compiling", "default_cache_dir", "quiet_numba_threading", "use_user_cache"]
+__all__ = [
+    "announce_compiling",
+    "default_cache_dir",
+    "quiet_numba_threading",
+    "sleeping_openmp_waits",
+    "use_user_cache",
+]
+
+
+def sleeping_openmp_waits() -> None:
+    """Let idle OpenMP threads sleep (``OMP_WAIT_POLICY=PASSIVE``) unless the user chose a policy.
+
+    The solver alternates short parallel batches (``cage/propagate.py``) with sequential
+    search. GNU OpenMP's default spins the idle threads between them, which on a busy
+    machine takes the cores the search needs: φ = 2 on a 229-cell family took 11 s of CPU
+    and 23 s in propagation with two threads spinning at load 8, 1.0 s and 1.5 s with them
+    sleeping (``benchmarks/bench_threads.py``). libgomp reads the variable once, when it is
+    loaded, so this runs when the package is imported, before numba or any other library
+    has loaded it.
+    """
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def quiet_numba_threading() -> None:

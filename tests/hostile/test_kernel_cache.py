@@ -78,3 +78,16 @@ def test_compiling_is_said_once_and_not_when_cached(tmp_path):
                      f"takes up to a minute or two…"]
     warm = _python(code, NUMBA_CACHE_DIR=cache)
     assert warm.stdout.split() == ["4", "6"] and "compiling" not in warm.stderr
+
+
+def test_idle_openmp_threads_sleep_unless_the_user_chose():
+    """``import scan2cage`` sets OMP_WAIT_POLICY=PASSIVE before libgomp is loaded (it reads the
+    variable once, when loaded), and keeps a policy the user set."""
+    code = """
+        import os
+        import scan2cage
+        maps = open("/proc/self/maps").read()
+        print(os.environ.get("OMP_WAIT_POLICY"), "libgomp" in maps)
+    """
+    assert _python(code, OMP_WAIT_POLICY=None).stdout.split() == ["PASSIVE", "False"]
+    assert _python(code, OMP_WAIT_POLICY="ACTIVE").stdout.split()[0] == "ACTIVE"
