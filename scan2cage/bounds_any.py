@@ -7,7 +7,7 @@
 images only to :func:`~scan2cage.multiview.pipeline.multiview_bounds`. Range
 data wins when a log holds both. Either way the result is the same
 :class:`~scan2cage.perception.bounds.Bounds`, with ``stats["data_kind"]``
-saying which path ran; :func:`~scan2cage.perception.pipeline.write_bounds`
+saying which path ran; :func:`~scan2cage.report.bounds_files.write_bounds`
 writes it.
 """
 

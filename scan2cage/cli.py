@@ -300,7 +300,7 @@ def _add_bounds(sub) -> None:
 def _run_bounds(args: argparse.Namespace) -> int:
     from scan2cage.bounds_any import bounds_from_log
     from scan2cage.output import prepare_output_dir
-    from scan2cage.perception.pipeline import write_bounds
+    from scan2cage.report.bounds_files import write_bounds
     from scan2cage.report.scene_mcap import bounds_scene_doc, write_scene_mcap
 
     out = prepare_output_dir(args.output, "bounds", force=args.force)

@@ -18,9 +18,10 @@ from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.geometry.mesh import read_mesh
 from scan2cage.geometry.planar import read_polygon
 from scan2cage.ingest.loader import open_range_log
-from scan2cage.perception import pipeline
 from scan2cage.perception.assumptions import SensorAssumptions
-from scan2cage.perception.pipeline import bound_shapes, compute_bounds, write_bounds
+from scan2cage.perception.pipeline import bound_shapes, compute_bounds
+from scan2cage.report import bounds_files
+from scan2cage.report.bounds_files import write_bounds
 from scan2cage.synthetic.logs import write_planar_log
 from scan2cage.synthetic.objects2d import u_shape
 from scan2cage.synthetic.viewpoints import ring_poses
@@ -88,7 +89,7 @@ def test_failed_write_leaves_nothing(planar_log, tmp_path, monkeypatch):
     def boom(*_args, **_kwargs):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(pipeline, "plot_bounds", boom)
+    monkeypatch.setattr(bounds_files, "plot_bounds", boom)
     with pytest.raises(RuntimeError, match="disk full"):
         write_bounds(bounds, tmp_path / "new")
     with pytest.raises(RuntimeError, match="disk full"):

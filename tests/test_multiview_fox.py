@@ -18,7 +18,7 @@ from scan2cage.multiview.selection import ViewSelection
 from scan2cage.multiview.sfm import SfmOptions
 from scan2cage.multiview.uncertainty import PointErrorModel
 from scan2cage.perception.assumptions import SensorAssumptions
-from scan2cage.perception.figure import plot_bounds
+from scan2cage.report.plot_bounds import plot_bounds
 
 CENTRE = np.array([0.1, -0.1, -0.1])  # where the 20 optical axes pass closest
 ROI = (*(CENTRE - 2.0), *(CENTRE + 2.0))

@@ -201,7 +201,7 @@ class _PlanarFamily:
 
 def _bounds_stage(log_path: Path, cfg: RunConfig, facts: LogFacts, run: _Run) -> Bounds:
     """Carve the bounds, write them (bounds/), and turn what ingest skipped into warnings."""
-    from scan2cage.perception.pipeline import write_bounds
+    from scan2cage.report.bounds_files import write_bounds
 
     def work() -> Bounds:
         b = _bounds(log_path, cfg, facts)
@@ -232,8 +232,8 @@ def _bounds_stage(log_path: Path, cfg: RunConfig, facts: LogFacts, run: _Run) ->
 
 def _slice_stage(bounds: Bounds, cfg: RunConfig, run: _Run) -> tuple[Bounds, float]:
     """The 2D bounds of the slab the fingers move in (written to slice/), and its height."""
-    from scan2cage.perception.pipeline import write_bounds
     from scan2cage.perception.slicing import slice_bounds
+    from scan2cage.report.bounds_files import write_bounds
 
     z, z_source = _slice_height(bounds, cfg)
 
@@ -405,7 +405,7 @@ def _pipeline(log_path: Path, run: _Run, settings: dict[str, Any]) -> None:
         run.stage("audit", lambda: None)
 
     def figures() -> None:
-        from scan2cage.app.figures import plot_family
+        from scan2cage.report.plot_family import plot_family
 
         plot_family(run.tmp / "family.png", pf.points, pf.raw_inner, pf.raw_outer, pf.inner,
                     pf.outer, truth)
@@ -441,7 +441,7 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run, attachments: dict[st
                 raise InvalidInput("P⁻ is empty in 3D")
             return folder
         from scan2cage.perception.cspace_volume import dilate_volume_bounds
-        from scan2cage.perception.pipeline import write_bounds
+        from scan2cage.report.bounds_files import write_bounds
 
         cb = dilate_volume_bounds(bounds, r, bounds.surface)
         run.doc["cspace"] = cb.stats.get("cspace")

@@ -27,7 +27,7 @@ from shapely.geometry import box, mapping
 import scan2cage.api
 import scan2cage.app.pipeline
 import scan2cage.bounds_any
-import scan2cage.perception.pipeline
+import scan2cage.report.bounds_files
 from scan2cage.cli import main
 from scan2cage.errors import InvalidInput
 from scan2cage.output import MARKER, write_files
@@ -267,7 +267,7 @@ def test_a_full_disk_while_writing_bounds_is_one_line(tmp_path, capsys, monkeypa
     def full(bounds, path):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
-    monkeypatch.setattr(scan2cage.perception.pipeline, "plot_bounds", full)
+    monkeypatch.setattr(scan2cage.report.bounds_files, "plot_bounds", full)
     assert main(["bounds", str(STAR), "-o", str(tmp_path / "b")]) == 2
     line = _one_error_line(capsys, "bounds")
     assert f"{tmp_path / 'b'}: cannot write it (No space left on device)" in line

@@ -112,7 +112,7 @@ def test_an_empty_3d_bound_is_no_file_and_said_so(tmp_path):
     from scan2cage.perception.assumptions import SensorAssumptions
     from scan2cage.perception.bounds import Bounds
     from scan2cage.perception.grid import Grid, GridSet
-    from scan2cage.perception.pipeline import write_bounds
+    from scan2cage.report.bounds_files import write_bounds
 
     grid = Grid.covering((0, 0, 0, 0.1, 0.1, 0.1), 0.02)
     outer = np.zeros(grid.shape, dtype=bool)
