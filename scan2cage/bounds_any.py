@@ -8,7 +8,8 @@ images only to :func:`~scan2cage.multiview.pipeline.multiview_bounds`. Range
 data wins when a log holds both. Either way the result is the same
 :class:`~scan2cage.perception.bounds.Bounds`, with ``stats["data_kind"]``
 saying which path ran; :func:`~scan2cage.report.bounds_files.write_bounds`
-writes it.
+writes it. The range path's peak memory is measured here (``tracemalloc`` traces
+the whole process), not in the carvers.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import resource
+import tracemalloc
 from collections.abc import Sequence
 from typing import Any
 
@@ -76,10 +79,23 @@ def _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut, max_range, m
     if kind == "range":
         from scan2cage.perception.pipeline import compute_bounds
 
-        bounds = compute_bounds(log_path, roi=roi, fixed_frame=fixed_frame,
-                                assumptions=assumptions, topics=topics, z_cut=z_cut,
-                                max_range=max_range, max_tf_gap=max_tf_gap,
-                                progress=progress, scene_object=scene_object)
+        started = not tracemalloc.is_tracing()
+        if started:
+            tracemalloc.start()
+        tracemalloc.reset_peak()
+        try:
+            bounds = compute_bounds(log_path, roi=roi, fixed_frame=fixed_frame,
+                                    assumptions=assumptions, topics=topics, z_cut=z_cut,
+                                    max_range=max_range, max_tf_gap=max_tf_gap,
+                                    progress=progress, scene_object=scene_object)
+            _, peak = tracemalloc.get_traced_memory()
+        finally:
+            if started:
+                tracemalloc.stop()
+        rss = int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+        bounds = dataclasses.replace(bounds, stats={
+            **bounds.stats,
+            "peak_memory_bytes": {"traced_python": int(peak), "max_rss_process": rss}})
     else:
         from scan2cage.multiview.pipeline import MultiviewOptions, multiview_bounds
 

@@ -14,6 +14,7 @@ from ingest_helpers import REALDATA
 from shapely.geometry import shape
 
 from scan2cage.api import read_surface
+from scan2cage.bounds_any import bounds_from_log
 from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.geometry.mesh import read_mesh
 from scan2cage.geometry.planar import read_polygon
@@ -53,7 +54,7 @@ def test_planar_log_end_to_end(planar_log, tmp_path):
     summary, obj = planar_log
     a = dataclasses.replace(assumptions_of(summary.generation, voxel_size=0.001),
                             min_thickness=0.025)
-    bounds = compute_bounds(summary.path, assumptions=a)
+    bounds = bounds_from_log(summary.path, assumptions=a)  # the command's path: memory measured
     truth = shape(obj.geojson())
     tol = summary.generation["assumptions"]["surface_tolerance_m"]
     inner, outer = bound_shapes(bounds)
@@ -96,6 +97,20 @@ def test_failed_write_leaves_nothing(planar_log, tmp_path, monkeypatch):
         write_bounds(bounds, tmp_path / "keep")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep"]  # no temp dirs, no "new"
     assert (tmp_path / "keep" / "bounds.json").read_text() == before
+
+
+def test_compute_bounds_starts_no_process_wide_tracing(planar_log, monkeypatch):
+    """Profiling is the command's (bounds_from_log), not the library's: tracemalloc slows
+    every allocation of the process while it traces."""
+    import tracemalloc
+
+    def refuse():
+        raise AssertionError("compute_bounds started tracemalloc")
+
+    monkeypatch.setattr(tracemalloc, "start", refuse)
+    summary, _ = planar_log
+    bounds = compute_bounds(summary.path, assumptions=SensorAssumptions(voxel_size=0.004))
+    assert "peak_memory_bytes" not in bounds.stats and len(bounds.points) > 0
 
 
 def test_roi_that_holds_nothing(planar_log):

@@ -8,9 +8,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import resource
 import time
-import tracemalloc
 from collections.abc import Sequence
 from typing import Any
 
@@ -63,50 +61,41 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
     :class:`InvalidInput` when the ROI holds no return.
     """
     a = assumptions or SensorAssumptions()
-    started = not tracemalloc.is_tracing()
-    if started:
-        tracemalloc.start()
-    tracemalloc.reset_peak()
     t0 = time.perf_counter()
-    try:
-        gap_ns = None if max_tf_gap is None else round(max_tf_gap * 1e9)
-        with open_range_log(log_path, fixed_frame, topics, max_range=max_range,
-                            max_tf_gap_ns=gap_ns) as src:
-            report = src.report
-            dim = report.dimension
-            box_ = roi if roi is not None else (report.scene.roi if report.scene else None)
-            scene = None
-            if box_ is None and dim == 3:  # find the objects on the support plane
-                scene = _objects_of(log_path, fixed_frame, topics, max_range, gap_ns)
-                if not 1 <= scene_object <= len(scene.objects):
-                    raise InvalidInput(f"{log_path}: object {scene_object} asked for, but "
-                                       f"{len(scene.objects)} stand on the support plane")
-                box_ = scene.objects[scene_object - 1][0]
-                z_cut = scene.z_cut if z_cut is None else z_cut
-            if box_ is None:
-                raise InvalidInput(f"{log_path}: no region of interest: give one (--roi) or "
-                                   f"record it in the log's scan2cage.scene metadata "
-                                   f"(`scan2cage info` suggests one)")
-            box_ = validate_roi(box_, dim)
-            if dim == 2:
-                if z_cut is not None:
-                    raise InvalidInput("a height cut (z_cut) needs 3D data; this log is 2D")
-                carver: PlanarCarver | VolumeCarver = PlanarCarver(box_, a)
-            else:
-                carver = VolumeCarver(box_, a, z_cut=z_cut, surface_reach=0.0)
-            records = src.records()
-            if progress:
-                from tqdm import tqdm
+    gap_ns = None if max_tf_gap is None else round(max_tf_gap * 1e9)
+    with open_range_log(log_path, fixed_frame, topics, max_range=max_range,
+                        max_tf_gap_ns=gap_ns) as src:
+        report = src.report
+        dim = report.dimension
+        box_ = roi if roi is not None else (report.scene.roi if report.scene else None)
+        scene = None
+        if box_ is None and dim == 3:  # find the objects on the support plane
+            scene = _objects_of(log_path, fixed_frame, topics, max_range, gap_ns)
+            if not 1 <= scene_object <= len(scene.objects):
+                raise InvalidInput(f"{log_path}: object {scene_object} asked for, but "
+                                   f"{len(scene.objects)} stand on the support plane")
+            box_ = scene.objects[scene_object - 1][0]
+            z_cut = scene.z_cut if z_cut is None else z_cut
+        if box_ is None:
+            raise InvalidInput(f"{log_path}: no region of interest: give one (--roi) or "
+                               f"record it in the log's scan2cage.scene metadata "
+                               f"(`scan2cage info` suggests one)")
+        box_ = validate_roi(box_, dim)
+        if dim == 2:
+            if z_cut is not None:
+                raise InvalidInput("a height cut (z_cut) needs 3D data; this log is 2D")
+            carver: PlanarCarver | VolumeCarver = PlanarCarver(box_, a)
+        else:
+            carver = VolumeCarver(box_, a, z_cut=z_cut, surface_reach=0.0)
+        records = src.records()
+        if progress:
+            from tqdm import tqdm
 
-                records = tqdm(records, desc="bounds", unit="msg")
-            for record in records:
-                carver.add(record)
-            bounds = carver.bounds()
-            ingest = report.to_dict()
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        if started:
-            tracemalloc.stop()
+            records = tqdm(records, desc="bounds", unit="msg")
+        for record in records:
+            carver.add(record)
+        bounds = carver.bounds()
+        ingest = report.to_dict()
     if len(bounds.points) == 0:
         raise InvalidInput(f"{log_path}: the region of interest {box_} holds no return (used "
                            f"{ingest['messages_used_total']} messages); check --roi and "
@@ -122,13 +111,7 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
     stats["ingest"] = ingest
     stats["fixed_frame"] = ingest["fixed_frame"]
     stats["timings_s"] = {**stats.get("timings_s", {}), "total_s": time.perf_counter() - t0}
-    stats["peak_memory_bytes"] = {"traced_python": int(peak),
-                                  "max_rss_process": _max_rss_bytes()}
     return dataclasses.replace(bounds, assumptions=a, stats=stats)
-
-
-def _max_rss_bytes() -> int:
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
 def bound_shapes(bounds: Bounds) -> tuple[Any, Any]:
