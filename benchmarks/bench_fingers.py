@@ -19,10 +19,11 @@ from pathlib import Path
 
 from scan2cage.api import cage, family_from_polygons
 from scan2cage.app.config import LogFacts, resolve_config, settings_from
-from scan2cage.app.simplify_planar import grid_polygons, simplify_bounds
 from scan2cage.errors import InvalidInput
+from scan2cage.geometry.simplify_planar import simplify_bounds
 from scan2cage.ingest.loader import open_range_log
 from scan2cage.perception.cspace_planar import planar_cspace
+from scan2cage.perception.grid import grid_polygons
 from scan2cage.perception.pipeline import compute_bounds
 
 SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample"

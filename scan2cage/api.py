@@ -161,7 +161,7 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
 
 def _simplified(inner: BaseGeometry, outer: BaseGeometry | None, tolerance: float | None):
     """The sound simplification of 2D bounds ``load_family`` asks for, or None."""
-    from scan2cage.app.simplify_planar import simplify_bounds, simplify_to_budget
+    from scan2cage.geometry.simplify_planar import simplify_bounds, simplify_to_budget
 
     outer = inner if outer is None else outer
     if not outer.covers(inner):  # refused as the family is built, not hidden by shrinking

@@ -7,9 +7,9 @@ import pytest
 import shapely
 from scipy import ndimage
 
-from scan2cage.app.simplify_planar import grid_polygons, simplify_bounds
 from scan2cage.geometry.planar import fill_holes
-from scan2cage.perception.grid import Grid, GridSet
+from scan2cage.geometry.simplify_planar import simplify_bounds
+from scan2cage.perception.grid import Grid, GridSet, grid_polygons
 
 ORIGIN = np.array([0.1234567, -0.2345678])  # not representable: corners round separately
 CELL = 0.0013

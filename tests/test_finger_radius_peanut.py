@@ -23,9 +23,10 @@ import pytest
 
 from scan2cage.api import cage, family_from_polygons
 from scan2cage.app.audit import audit_planar
-from scan2cage.app.simplify_planar import grid_polygons, simplify_bounds
+from scan2cage.geometry.simplify_planar import simplify_bounds
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.cspace_planar import planar_cspace
+from scan2cage.perception.grid import grid_polygons
 from scan2cage.perception.pipeline import compute_bounds
 from scan2cage.synthetic import objects2d
 from scan2cage.synthetic.logs import write_planar_log

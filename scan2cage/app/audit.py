@@ -40,10 +40,10 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from scan2cage.app.simplify_planar import shrink
 from scan2cage.cage.cagemap import CageMap, CagingSet
 from scan2cage.geometry.cspace import dilate_inner, dilate_outer
 from scan2cage.geometry.planar import fill_holes
+from scan2cage.geometry.simplify_planar import shrink
 
 __all__ = ["AuditResult", "audit_planar", "claim_holds", "claimed_formations",
            "failure_summary"]

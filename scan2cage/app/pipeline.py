@@ -39,12 +39,12 @@ from scan2cage.app.audit import audit_planar, failure_summary
 from scan2cage.app.config import LogFacts, RunConfig, resolve_config
 from scan2cage.app.fingerprint import fingerprint, scan2cage_version
 from scan2cage.app.probe import probe_log
-from scan2cage.app.simplify_planar import grid_polygons, simplify_bounds
 from scan2cage.cage.cagemap import CageMap
 from scan2cage.cage.solver import SolverOptions
 from scan2cage.errors import InvalidInput, Scan2CageError
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
+from scan2cage.geometry.simplify_planar import simplify_bounds
 from scan2cage.output import (
     add_formations,
     cage_json,
@@ -57,6 +57,7 @@ from scan2cage.output import (
 )
 from scan2cage.perception.bounds import Bounds
 from scan2cage.perception.cspace_planar import planar_cspace
+from scan2cage.perception.grid import grid_polygons
 
 __all__ = ["RESULT_SCHEMA", "STAGES", "run_object"]
 

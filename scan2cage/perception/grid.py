@@ -21,8 +21,8 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.errors import InvalidInput
 
-__all__ = ["Grid", "GridSet", "mask_polygons", "unknown_fraction", "voxel_mesh",
-           "well_composed"]
+__all__ = ["Grid", "GridSet", "grid_polygons", "mask_polygons", "unknown_fraction",
+           "voxel_mesh", "well_composed"]
 
 
 @dataclass(frozen=True)
@@ -126,6 +126,17 @@ class GridSet:
     def mesh(self) -> trimesh.Trimesh:
         """The boundary of the union of the cells as a trimesh (3D grids, well-composed masks)."""
         return voxel_mesh(self.mask, self.grid.origin, self.grid.cell)
+
+
+def grid_polygons(cells: GridSet, roi: tuple[float, ...]) -> BaseGeometry:
+    """The union of a 2D grid set's cells (corners shared exactly), clipped to ``roi``.
+
+    >>> from scan2cage.perception.grid import Grid
+    >>> g = Grid(origin=np.array([0.1234567, 0.3]), cell=0.0024, shape=(50, 3))
+    >>> grid_polygons(GridSet(g, np.ones((50, 3), bool)), (0, 0, 1, 1)).geom_type
+    'Polygon'
+    """
+    return cells.polygons().intersection(shapely.box(*roi))
 
 
 def mask_polygons(mask: np.ndarray, origin: np.ndarray, cell: float) -> BaseGeometry:

@@ -36,10 +36,8 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.errors import InvalidInput
 from scan2cage.geometry.planar import fill_holes
-from scan2cage.perception.grid import GridSet
 
-__all__ = ["PlanarSimplification", "grid_polygons", "grow", "shrink", "simplify_bounds",
-           "simplify_to_budget"]
+__all__ = ["PlanarSimplification", "grow", "shrink", "simplify_bounds", "simplify_to_budget"]
 
 #: Offsets tried in turn, as (factor on h, join style): mitre joins first (no arc chords;
 #: outward they contain the round offset), then round joins with one segment per quarter
@@ -69,17 +67,6 @@ class PlanarSimplification:
                 "inner_area_m2": list(self.inner_area_m2),
                 "outer_area_m2": list(self.outer_area_m2),
                 "notes": list(self.notes)}
-
-
-def grid_polygons(cells: GridSet, roi: tuple[float, ...]) -> BaseGeometry:
-    """The union of a 2D grid set's cells (corners shared exactly), clipped to ``roi``.
-
-    >>> from scan2cage.perception.grid import Grid
-    >>> g = Grid(origin=np.array([0.1234567, 0.3]), cell=0.0024, shape=(50, 3))
-    >>> grid_polygons(GridSet(g, np.ones((50, 3), bool)), (0, 0, 1, 1)).geom_type
-    'Polygon'
-    """
-    return cells.polygons().intersection(shapely.box(*roi))
 
 
 def _polygons(geom: BaseGeometry) -> BaseGeometry:
