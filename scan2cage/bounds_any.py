@@ -36,7 +36,7 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
                     topics: Sequence[str] | None = None, z_cut: float | None = None,
                     max_range: float = math.inf, max_tf_gap: float | None = None,
                     progress: bool = False, multiview: Any = None,
-                    scene_object: int = 1) -> Bounds:
+                    scene_object: int = 1, threads: int | None = None) -> Bounds:
     """P⁻ and P⁺ of the object in ``roi`` from whatever the log holds.
 
     ``roi`` and ``fixed_frame`` default to the log's ``scan2cage.scene``
@@ -45,7 +45,8 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
     interpolation for both. ``max_range`` and ``progress`` apply to range data, ``multiview`` (a
     :class:`~scan2cage.multiview.pipeline.MultiviewOptions`) to colour logs;
     ``z_cut`` to both (3D); ``scene_object`` picks which object on the support plane is
-    bounded (1: the largest) when a 3D range log records no ROI. Raises
+    bounded (1: the largest) when a 3D range log records no ROI; ``threads`` sizes the
+    multi-view thread pools ``multiview`` leaves unset (None: every CPU). Raises
     :class:`~scan2cage.errors.InvalidInput` when the log has neither usable range data
     nor colour images with a CameraInfo, naming each topic and why.
 
@@ -64,7 +65,8 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
                            f"{max_range!r}")
     try:
         bounds, kind = _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut,
-                               max_range, max_tf_gap, progress, multiview, scene_object)
+                               max_range, max_tf_gap, progress, multiview, scene_object,
+                               threads)
     except InvalidGeometry as exc:  # e.g. scans contradicting the assumptions: name the log
         if str(log_path) in str(exc):
             raise
@@ -73,7 +75,7 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
 
 
 def _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut, max_range, max_tf_gap,
-            progress, multiview, scene_object) -> tuple[Bounds, str]:
+            progress, multiview, scene_object, threads) -> tuple[Bounds, str]:
     """``bounds_from_log``'s work: the bounds and the log's kind of data."""
     kind = log_data_kind(log_path, topics)
     if kind == "range":
@@ -104,6 +106,20 @@ def _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut, max_range, m
             options = dataclasses.replace(options, topics=tuple(topics))
         if max_tf_gap is not None:
             options = dataclasses.replace(options, max_tf_gap_ns=round(max_tf_gap * 1e9))
+        options = _with_threads(options, threads)
         bounds = multiview_bounds(log_path, fixed_frame=fixed_frame, roi=roi,
                                   assumptions=assumptions, options=options, z_cut=z_cut)
     return bounds, kind
+
+
+def _with_threads(options: Any, threads: int | None) -> Any:
+    """``options`` (MultiviewOptions) with ``threads`` for each pool it leaves unset."""
+    if threads is None:
+        return options
+    if options.sfm.num_threads is None:
+        options = dataclasses.replace(
+            options, sfm=dataclasses.replace(options.sfm, num_threads=threads))
+    if options.dense is not None and options.dense.num_threads is None:
+        options = dataclasses.replace(
+            options, dense=dataclasses.replace(options.dense, num_threads=threads))
+    return options

@@ -298,6 +298,7 @@ def _add_bounds(sub) -> None:
 
 
 def _run_bounds(args: argparse.Namespace) -> int:
+    from scan2cage.app.edge import library_threads
     from scan2cage.bounds_any import bounds_from_log
     from scan2cage.output import prepare_output_dir
     from scan2cage.report.bounds_files import write_bounds
@@ -307,7 +308,7 @@ def _run_bounds(args: argparse.Namespace) -> int:
     bounds = bounds_from_log(args.log, args.fixed_frame, args.roi, _bounds_assumptions(args),
                              topics=args.topics, z_cut=args.z_cut, max_range=args.max_range,
                              max_tf_gap=args.max_tf_gap, progress=sys.stderr.isatty(),
-                             scene_object=args.scene_object)
+                             scene_object=args.scene_object, threads=library_threads())
     write_bounds(bounds, out, extra=lambda folder: write_scene_mcap(
         folder / "scene.mcap", bounds_scene_doc(bounds, args.log), folder, bounds))
     ingest = bounds.stats.get("ingest", {})
@@ -565,6 +566,7 @@ def _add_run(sub) -> None:
 
 
 def _run_run(args: argparse.Namespace) -> int:
+    from scan2cage.app.edge import library_threads
     from scan2cage.app.fingerprint import stored_fingerprint
     from scan2cage.app.pipeline import run_object
     from scan2cage.output import prepare_output_dir
@@ -576,7 +578,7 @@ def _run_run(args: argparse.Namespace) -> int:
         failure_dir = prepare_output_dir(out.with_name(out.name + ".failed"), "run")
     settings = _settings(args)
     doc = run_object(args.log, out, settings, progress=sys.stderr.isatty(),
-                     failure_dir=failure_dir)
+                     failure_dir=failure_dir, threads=library_threads())
     if doc["status"] == "failed":
         err = doc["error"]
         print(f"scan2cage run: error: {err['message']}", file=sys.stderr)
@@ -767,6 +769,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from scan2cage.kernel_cache import quiet_numba_threading
 
     quiet_numba_threading()
+    if args.command in _COMPILING_COMMANDS:  # those that may reconstruct with pycolmap
+        from scan2cage.app.edge import quiet_library_logs
+
+        quiet_library_logs()
     if argv is None and args.command in _COMPILING_COMMANDS:  # the program, not a caller's test
         from scan2cage.kernel_cache import announce_compiling
 

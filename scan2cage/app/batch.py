@@ -167,15 +167,18 @@ def process_object(log: str, out_root: str, name: str, settings: dict[str, Any],
     The unit of work of a batch, for local processes and Dask workers alike; ``fp`` is the
     log's fingerprint, taken once by the batch (hashing a large log is not free).
     """
+    from scan2cage.app.edge import library_threads, quiet_library_logs
     from scan2cage.app.pipeline import run_object
 
+    quiet_library_logs()  # a Dask worker's process has no other edge of ours
     root = Path(out_root)
     objects = root / "objects"
     with _object_lock(root, name):
         if _up_to_date(objects / name / "result.json", fp):
             return _stored_row(root, name, "up to date")
         _clean_leftovers(objects, name)
-        doc = run_object(log, objects / name, settings, name=name, fp=fp)
+        doc = run_object(log, objects / name, settings, name=name, fp=fp,
+                         threads=library_threads())
     return _row(doc, name, "computed")
 
 

@@ -80,6 +80,7 @@ class _Run:
     warnings: list[dict[str, str]] = field(default_factory=list)
     doc: dict[str, Any] = field(default_factory=dict)
     bounds: Bounds | None = None  # the carved bounds, for scene.mcap's 3D unknown and surface
+    threads: int | None = None  # the multi-view thread pools' size (None: every CPU)
 
     def stage(self, name: str, work: Callable[[], Any]) -> Any:
         self.progress.set_description(name)
@@ -94,13 +95,13 @@ class _Run:
         self.warnings.append({"stage": stage, "message": message})
 
 
-def _bounds(log_path: Path, cfg: RunConfig, facts: LogFacts) -> Bounds:
+def _bounds(log_path: Path, cfg: RunConfig, facts: LogFacts, threads: int | None) -> Bounds:
     from scan2cage.bounds_any import bounds_from_log
 
     return bounds_from_log(log_path, cfg.fixed_frame, cfg.roi, cfg.assumptions,
                            topics=cfg.topics, max_range=cfg.max_range, max_tf_gap=cfg.max_tf_gap,
                            z_cut=cfg.z_cut if facts.dimension == 3 else None,
-                           scene_object=cfg.scene_object)
+                           scene_object=cfg.scene_object, threads=threads)
 
 
 def _slice_height(bounds: Bounds, cfg: RunConfig) -> tuple[float, str]:
@@ -205,7 +206,7 @@ def _bounds_stage(log_path: Path, cfg: RunConfig, facts: LogFacts, run: _Run) ->
     from scan2cage.report.bounds_files import write_bounds
 
     def work() -> Bounds:
-        b = _bounds(log_path, cfg, facts)
+        b = _bounds(log_path, cfg, facts, run.threads)
         write_bounds(b, run.tmp / "bounds")
         return b
 
@@ -564,12 +565,14 @@ def _audit_spatial_stage(truth, family: ShapeFamily, family_map: CageMap, bounds
 def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                settings: dict[str, Any], *, name: str | None = None,
                progress: bool = False, fp: dict[str, str] | None = None,
-               failure_dir: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+               failure_dir: str | os.PathLike[str] | None = None,
+               threads: int | None = None) -> dict[str, Any]:
     """Run the pipeline on one log and write ``out_dir`` (replaced atomically); the result doc.
 
     ``fp``: the log's fingerprint when the caller has already taken it (a batch does).
     ``failure_dir``: where a failure result goes instead (``run`` keeps an earlier good
     result in ``out_dir``); the caller checks both folders first (``prepare_output_dir``).
+    ``threads``: the size of the multi-view thread pools (None: every CPU).
 
     Errors become a failure result (``status`` = ``failed``) with the error's type and
     message; KeyboardInterrupt leaves the previous ``out_dir`` untouched.
@@ -584,7 +587,7 @@ def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
                desc=log_path.name)
     tmp = make_temp_dir(out)
     try:  # from here on, an interrupt (Ctrl-C) removes tmp
-        run = _Run(tmp, bar)
+        run = _Run(tmp, bar, threads=threads)
         doc = run.doc
         doc.update({"schema": RESULT_SCHEMA, "scan2cage_version": scan2cage_version(),
                     "object": name or log_path.stem, "log": str(log_path),

@@ -108,7 +108,7 @@ class DenseOptions:
     #: at a grazing angle, passing both checks), and so are pixels on the rim of a depth
     #: region (a neighbour missing: no surface to judge; seen: rim pixels ε off)
     max_incidence_deg: float = 85.0
-    num_threads: int | None = None  # pairs matched at once; None: OMP_NUM_THREADS, else CPUs
+    num_threads: int | None = None  # pairs matched at once; None: every CPU
 
     def __post_init__(self) -> None:
         if not (self.neighbours >= 1 and self.min_pairs >= 1 and self.max_side >= 32
@@ -181,7 +181,7 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
         return _match_pair(model, pair, grids, outputs, roi, options, pose_error_m,
                            pose_error_rad)
 
-    threads = options.num_threads or _threads()
+    threads = options.num_threads or os.cpu_count() or 1
     cv2.setNumThreads(1)  # parallel over pairs instead; keeps runs reproducible
     if threads > 1 and len(pairs) > 1:
         with ThreadPoolExecutor(threads) as pool:
@@ -334,11 +334,6 @@ def grid_triangles(kept: np.ndarray) -> np.ndarray:
         t = np.stack([x.ravel() for x in tri], axis=1)
         out.append(t[flat[t].all(axis=1)])
     return np.concatenate(out).astype(np.int64)
-
-
-def _threads() -> int:
-    first = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
-    return int(first) if first.isdigit() and int(first) > 0 else (os.cpu_count() or 1)
 
 
 def _grid(camera: CameraModel, max_side: int) -> CameraModel:

@@ -63,8 +63,8 @@ class SfmOptions:
     path: str = "auto"
     max_pose_epipolar_px: float = 2.0  # "too noisy" threshold on the TF poses
     alignment_inlier_m: float = 0.02  # mapping path: camera-centre inlier threshold
-    #: feature-matching threads; None: ``OMP_NUM_THREADS`` if set (a batch worker sets 1),
-    #: else every CPU. Extraction and mapping always run on one: with more, COLMAP numbers
+    #: feature-matching threads; None: every CPU (the CLI and a batch worker pass their
+    #: process's share). Extraction and mapping always run on one: with more, COLMAP numbers
     #: the images in the order they finish, and incremental mapping orders its points by
     #: thread timing, so the points differed from run to run.
     num_threads: int | None = None
@@ -120,7 +120,6 @@ def reconstruct(views: Sequence[CameraView], options: SfmOptions = SfmOptions())
     views = tuple(views)
     if len(views) < 2:
         raise InvalidInput(f"multi-view reconstruction needs at least 2 views, got {len(views)}")
-    pycolmap.logging.minloglevel = 2
     pycolmap.set_random_seed(options.seed)
     timings: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="scan2cage-sfm-") as tmp:
@@ -204,11 +203,8 @@ def _colmap_camera(model: CameraModel, camera_id: int) -> pycolmap.Camera:
 
 
 def _threads(options: SfmOptions) -> int:
-    """Matching threads: the option, else OMP_NUM_THREADS's first number, else every CPU."""
-    if options.num_threads is not None:
-        return options.num_threads
-    first = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
-    return int(first) if first.isdigit() and int(first) > 0 else os.cpu_count() or 1
+    """Matching threads: the option, else every CPU."""
+    return options.num_threads or os.cpu_count() or 1
 
 
 def _extract(views: tuple[CameraView, ...], names: list[str], work: Path,
