@@ -6,6 +6,11 @@ regions by planes (a BSP), so a region keeps its planes ``n·x <= c`` (unit
 vertices (recomputed at each split from the edges the plane crosses). Every
 decision is made to an absolute tolerance ``tol`` the caller derives from the
 scene's size: a vertex within ``tol`` of a plane lies on it.
+
+:class:`Polyhedron` holds what a
+:class:`~scan2cage.geometry.polytope.ConvexPolytope` holds (3D only, under the
+names ``normals``/``offsets``); the pieces leave this module as ConvexPolytopes
+(:func:`to_convex_polytope`), the type families and cells carry.
 """
 
 from __future__ import annotations

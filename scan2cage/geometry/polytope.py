@@ -3,6 +3,16 @@
 The solver needs inequalities (to locate points, to project) and vertices (to
 evaluate support functions for certified lower bounds), so a polytope keeps
 both, computed once from its vertices.
+
+:class:`ConvexPolytope` is the type every family, cell and solver input holds.
+The 3D BSP code (simplification, the 3D cell complex) works on
+:class:`~scan2cage.geometry.polyhedron.Polyhedron`, the same two representations
+under other names (``normals``/``offsets`` for ``A``/``b``) whose planes are kept
+exact through the cuts and whose "every plane is a facet" holds to the caller's
+tolerance; :func:`~scan2cage.geometry.polyhedron.to_convex_polytope` hands one over
+without a hull recomputed. They are one concept: merging them is a rename of those
+fields across ``geometry/simplify.py``, ``cells/spatial.py``,
+``geometry/containment.py`` and ``geometry/cspace_mesh.py``.
 """
 
 from __future__ import annotations
