@@ -51,6 +51,7 @@ __all__ = [
     "peanut",
     "round_corners",
     "star",
+    "thickness_assumption",
     "u_shape",
 ]
 
@@ -59,6 +60,23 @@ DEFAULT_QUAD_SEGS = 16
 _THICKNESS_STEP_M = 1e-4  # declared thickness is rounded down to this step
 _DUPLICATE_M = 1e-6  # vertices closer than this are merged
 _SHORT_EDGE_M = 1e-5  # normals of shorter edges are rounding noise: no chords from them
+
+
+def thickness_assumption(wall_m: float, feature_radius_m: float,
+                         convex_radius_m: float | None) -> float:
+    """The minimum thickness t the bounds may assume of a synthetic object: min(wall, 2 · convex
+    radius), the convex radius defaulting to the feature radius ρ.
+
+    The bounds need every surface point on a disc (2D) or ball (3D) of diameter t inside
+    the object; at a convex fillet of radius ρ none wider than 2ρ touches the surface from
+    inside, however thick the wall (the shortest normal chord) is. This is what the logs'
+    ground-truth ``assumptions`` report as ``min_wall_thickness_m``.
+
+    >>> thickness_assumption(0.03, 0.005, None), thickness_assumption(0.02, 0.005, 0.5)
+    (0.01, 0.02)
+    """
+    convex = convex_radius_m or feature_radius_m
+    return round(min(wall_m, 2 * convex), 9)
 
 
 @dataclass(frozen=True)
@@ -78,22 +96,18 @@ class Object2D:
 
     @property
     def thickness_assumption_m(self) -> float:
-        """The minimum thickness t the bounds may assume: min(wall, 2 · convex radius).
+        """The minimum thickness t the bounds may assume (:func:`thickness_assumption`).
 
-        The bounds need every surface point on a disc of diameter t inside the
-        object; at a convex fillet of radius ρ no disc wider than 2ρ touches the
-        surface from inside, however thick the wall (``min_wall_thickness_m``, the
-        shortest normal chord) is. Objects with rounded convex corners have
-        convex radius ρ; the dumbbell has none (its joints are concave). This is
-        what the logs' ground-truth ``assumptions`` report as ``min_wall_thickness_m``.
+        Objects with rounded convex corners have convex radius ρ; the dumbbell has
+        none (its joints are concave).
 
         >>> l_shape().min_wall_thickness_m, l_shape().thickness_assumption_m  # 5 mm fillets
         (0.03, 0.01)
         >>> dumbbell().thickness_assumption_m  # the bar: no convex fillet
         0.02
         """
-        convex = self.min_convex_radius_m or self.min_feature_radius_m
-        return round(min(self.min_wall_thickness_m, 2 * convex), 9)
+        return thickness_assumption(self.min_wall_thickness_m, self.min_feature_radius_m,
+                                    self.min_convex_radius_m)
 
     def placed(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> Polygon:
         """The polygon rotated by ``yaw`` (radians) about its origin, then moved to (x, y).

@@ -35,7 +35,12 @@ import trimesh
 from shapely.geometry import Polygon, box
 
 from scan2cage.errors import InvalidGeometry, InvalidInput
-from scan2cage.synthetic.objects2d import DEFAULT_FILLET_M, arc_sagitta, round_corners
+from scan2cage.synthetic.objects2d import (
+    DEFAULT_FILLET_M,
+    arc_sagitta,
+    round_corners,
+    thickness_assumption,
+)
 from scan2cage.synthetic.objects2d import dumbbell as dumbbell2d
 
 __all__ = [
@@ -75,20 +80,16 @@ class Object3D:
 
     @property
     def thickness_assumption_m(self) -> float:
-        """The minimum thickness t the bounds may assume: min(wall, 2 · convex radius).
+        """The minimum thickness t the bounds may assume (``objects2d.thickness_assumption``).
 
-        The bounds need every surface point on a ball of diameter t inside the
-        object; at a convex fillet of radius ρ no ball wider than 2ρ touches the
-        surface from inside, however thick the wall (``min_wall_thickness_m``, the
-        shortest normal chord) is. Filleted edges have convex radius ρ; the torus's
-        tube and the dumbbell's bar and heads are their own radii. This is what the
-        logs' ground-truth ``assumptions`` report as ``min_wall_thickness_m``.
+        Filleted edges have convex radius ρ; the torus's tube and the dumbbell's bar and
+        heads are their own radii.
 
         >>> torus(edge_length=0.004).thickness_assumption_m  # tube radius 2 cm: 2ρ = wall
         0.04
         """
-        convex = self.min_convex_radius_m or self.min_feature_radius_m
-        return round(min(self.min_wall_thickness_m, 2 * convex), 9)
+        return thickness_assumption(self.min_wall_thickness_m, self.min_feature_radius_m,
+                                    self.min_convex_radius_m)
 
     def placed(self, x: float = 0.0, y: float = 0.0, z: float = 0.0,
                yaw: float = 0.0) -> trimesh.Trimesh:
