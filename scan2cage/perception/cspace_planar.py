@@ -33,7 +33,7 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.geometry.cspace import check_finger_radius, dilate_inner, dilate_outer
 from scan2cage.geometry.planar import fill_holes
-from scan2cage.perception.grid import mask_polygons
+from scan2cage.perception.grid import cell_span, mask_polygons
 from scan2cage.perception.surface import SurfaceElements
 
 __all__ = ["MAX_BARRIER_CELLS", "MAX_EXACT_ELEMENTS", "PlanarCSpace", "barrier_polygons",
@@ -72,10 +72,8 @@ def _mark(mask, ox, oy, cell, seg, reach):
         dx, dy = bx - ax, by - ay
         ll = dx * dx + dy * dy
         r2 = rk * rk
-        i0 = max(math.floor((min(ax, bx) - rk - ox) / cell), 0)
-        i1 = min(math.floor((max(ax, bx) + rk - ox) / cell), nx - 1)
-        j0 = max(math.floor((min(ay, by) - rk - oy) / cell), 0)
-        j1 = min(math.floor((max(ay, by) + rk - oy) / cell), ny - 1)
+        i0, i1 = cell_span(min(ax, bx) - rk, max(ax, bx) + rk, ox, cell, nx)
+        j0, j1 = cell_span(min(ay, by) - rk, max(ay, by) + rk, oy, cell, ny)
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 if mask[i, j]:

@@ -14,6 +14,7 @@ import itertools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import shapely
 import trimesh
@@ -21,8 +22,8 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.errors import InvalidInput
 
-__all__ = ["Grid", "GridSet", "grid_polygons", "mask_polygons", "unknown_fraction",
-           "voxel_mesh", "well_composed"]
+__all__ = ["Grid", "GridSet", "cell_span", "grid_polygons", "mask_polygons",
+           "unknown_fraction", "voxel_mesh", "well_composed"]
 
 
 @dataclass(frozen=True)
@@ -126,6 +127,17 @@ class GridSet:
     def mesh(self) -> trimesh.Trimesh:
         """The boundary of the union of the cells as a trimesh (3D grids, well-composed masks)."""
         return voxel_mesh(self.mask, self.grid.origin, self.grid.cell)
+
+
+@numba.njit(cache=True)
+def cell_span(lo, hi, origin, cell, n):
+    """(first, last): the cells of a row of ``n`` (size ``cell`` from ``origin``) that meet
+    [lo, hi], clamped to the row (first > last: none). For the kernels' bounding boxes.
+
+    >>> cell_span(0.25, 0.75, 0.0, 0.5, 4), cell_span(-9.0, 0.1, 0.0, 0.5, 4)
+    ((0, 1), (0, 0))
+    """
+    return max(math.floor((lo - origin) / cell), 0), min(math.floor((hi - origin) / cell), n - 1)
 
 
 def grid_polygons(cells: GridSet, roi: tuple[float, ...]) -> BaseGeometry:

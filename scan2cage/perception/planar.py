@@ -36,7 +36,7 @@ from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.ingest.records import PlanarScan
 from scan2cage.perception.assumptions import NUMERIC_MARGIN, SensorAssumptions, ray_noise
 from scan2cage.perception.bounds import Bounds, PointReservoir, validate_roi
-from scan2cage.perception.grid import Grid, GridSet, unknown_fraction
+from scan2cage.perception.grid import Grid, GridSet, cell_span, unknown_fraction
 from scan2cage.perception.surface import SurfaceElements, planar_surface
 from scan2cage.perception.tangent_balls import lens_centres, tilt_limits_2d
 
@@ -270,10 +270,8 @@ def _mark_lenses(occ, ox, oy, cell, centres, radius):
             yhi = min(yhi, centres[m, k, 1] + radius)
         if xlo >= xhi or ylo >= yhi:
             continue
-        i0 = max(math.floor((xlo - ox) / cell), 0)
-        i1 = min(math.floor((xhi - ox) / cell), nx - 1)
-        j0 = max(math.floor((ylo - oy) / cell), 0)
-        j1 = min(math.floor((yhi - oy) / cell), ny - 1)
+        i0, i1 = cell_span(xlo, xhi, ox, cell, nx)
+        j0, j1 = cell_span(ylo, yhi, oy, cell, ny)
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 if occ[i, j]:

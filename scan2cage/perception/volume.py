@@ -56,7 +56,13 @@ from scan2cage.perception.direction_maps import (
     round_f32,
     square_query,
 )
-from scan2cage.perception.grid import Grid, GridSet, unknown_fraction, well_composed
+from scan2cage.perception.grid import (
+    Grid,
+    GridSet,
+    cell_span,
+    unknown_fraction,
+    well_composed,
+)
 from scan2cage.perception.surface import SurfaceElements
 from scan2cage.perception.surface_volume import volume_surface
 from scan2cage.perception.tangent_balls import depth_band, tilt_limits_3d
@@ -340,10 +346,8 @@ def _seen_through_pass(occupied, flagged, g0, v, o, face, slot, rays, dirs, free
             gylo, gyhi = min(gylo, gy), max(gyhi, gy)
         if not ok:
             continue
-        i0 = max(math.floor((gxlo - x0) / dx), 0)
-        i1 = min(math.floor((gxhi - x0) / dx), width - 1)
-        j0 = max(math.floor((gylo - y0) / dy), 0)
-        j1 = min(math.floor((gyhi - y0) / dy), height - 1)
+        i0, i1 = cell_span(gxlo, gxhi, x0, dx, width)
+        j0, j1 = cell_span(gylo, gyhi, y0, dy, height)
         for cj in range(j0, j1 + 1):
             for ci in range(i0, i1 + 1):
                 for q in range(slot.shape[2]):
