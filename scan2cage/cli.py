@@ -509,7 +509,8 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-audit", dest="audit", action="store_const", const=False,
                    help="skip the soundness audit against a synthetic log's ground truth")
     g.add_argument("--audit-samples", type=int, metavar="N", help="formations sampled per "
-                   "caging set for the audit, besides its representative (default 6)")
+                   "caging set for the audit, besides its representative (default "
+                   f"{RUN_DEFAULTS['audit_samples']})")
     g = p.add_argument_group("bounds")
     g.add_argument("--roi", type=_box, metavar="BOX", help="region of interest (default: the "
                    "log's scan2cage.scene metadata)")

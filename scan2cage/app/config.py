@@ -31,7 +31,7 @@ from typing import Any
 from scan2cage.cage.options import SolverOptions
 from scan2cage.errors import InvalidInput
 from scan2cage.geometry.box_margin import BOX_MARGIN, check_box_margin
-from scan2cage.geometry.simplify_options import MIN_FACETS
+from scan2cage.geometry.simplify_options import MIN_FACETS, SimplifyOptions
 from scan2cage.perception.assumptions import SensorAssumptions
 
 __all__ = [
@@ -65,9 +65,9 @@ RUN_DEFAULTS: dict[str, Any] = {
     "scene_object": 1,  # 3D logs without a ROI: which object on the support plane (1: largest)
     "audit": True,
     "audit_samples": 6,  # sampled formations per caging set, besides the representative
-    "coacd_threshold": 0.05,  # 3D caging: CoACD concavity threshold (SimplifyOptions)
-    "max_convex_hull": 8,  # 3D caging: most convex pieces per bound
-    "max_facets": 12,  # 3D caging: most facets per piece
+    "coacd_threshold": SimplifyOptions.threshold,  # 3D caging: CoACD concavity threshold
+    "max_convex_hull": SimplifyOptions.max_convex_hull,  # 3D caging: most pieces per bound
+    "max_facets": SimplifyOptions.max_facets,  # 3D caging: most facets per piece
 }
 ASSUMPTION_NAMES = tuple(f.name for f in dataclasses.fields(SensorAssumptions))
 _CHOICES = {"dispersion": ("pairwise", "ring"), "space": ("auto", "3d", "plane")}
