@@ -39,12 +39,12 @@ from scan2cage.app.audit import audit_planar, failure_summary
 from scan2cage.app.config import LogFacts, RunConfig, resolve_config
 from scan2cage.app.fingerprint import fingerprint, scan2cage_version
 from scan2cage.app.probe import probe_log
-from scan2cage.app.simplify_planar import grid_polygons, simplify_bounds
 from scan2cage.cage.cagemap import CageMap
 from scan2cage.cage.solver import SolverOptions
 from scan2cage.errors import InvalidInput, Scan2CageError
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
+from scan2cage.geometry.simplify_planar import simplify_bounds
 from scan2cage.output import (
     add_formations,
     cage_json,
@@ -57,6 +57,7 @@ from scan2cage.output import (
 )
 from scan2cage.perception.bounds import Bounds
 from scan2cage.perception.cspace_planar import planar_cspace
+from scan2cage.perception.grid import grid_polygons
 
 __all__ = ["RESULT_SCHEMA", "STAGES", "run_object"]
 
@@ -79,6 +80,7 @@ class _Run:
     warnings: list[dict[str, str]] = field(default_factory=list)
     doc: dict[str, Any] = field(default_factory=dict)
     bounds: Bounds | None = None  # the carved bounds, for scene.mcap's 3D unknown and surface
+    threads: int | None = None  # the multi-view thread pools' size (None: every CPU)
 
     def stage(self, name: str, work: Callable[[], Any]) -> Any:
         self.progress.set_description(name)
@@ -93,13 +95,13 @@ class _Run:
         self.warnings.append({"stage": stage, "message": message})
 
 
-def _bounds(log_path: Path, cfg: RunConfig, facts: LogFacts) -> Bounds:
+def _bounds(log_path: Path, cfg: RunConfig, facts: LogFacts, threads: int | None) -> Bounds:
     from scan2cage.bounds_any import bounds_from_log
 
     return bounds_from_log(log_path, cfg.fixed_frame, cfg.roi, cfg.assumptions,
                            topics=cfg.topics, max_range=cfg.max_range, max_tf_gap=cfg.max_tf_gap,
                            z_cut=cfg.z_cut if facts.dimension == 3 else None,
-                           scene_object=cfg.scene_object)
+                           scene_object=cfg.scene_object, threads=threads)
 
 
 def _slice_height(bounds: Bounds, cfg: RunConfig) -> tuple[float, str]:
@@ -201,10 +203,10 @@ class _PlanarFamily:
 
 def _bounds_stage(log_path: Path, cfg: RunConfig, facts: LogFacts, run: _Run) -> Bounds:
     """Carve the bounds, write them (bounds/), and turn what ingest skipped into warnings."""
-    from scan2cage.perception.pipeline import write_bounds
+    from scan2cage.report.bounds_files import write_bounds
 
     def work() -> Bounds:
-        b = _bounds(log_path, cfg, facts)
+        b = _bounds(log_path, cfg, facts, run.threads)
         write_bounds(b, run.tmp / "bounds")
         return b
 
@@ -232,8 +234,8 @@ def _bounds_stage(log_path: Path, cfg: RunConfig, facts: LogFacts, run: _Run) ->
 
 def _slice_stage(bounds: Bounds, cfg: RunConfig, run: _Run) -> tuple[Bounds, float]:
     """The 2D bounds of the slab the fingers move in (written to slice/), and its height."""
-    from scan2cage.perception.pipeline import write_bounds
     from scan2cage.perception.slicing import slice_bounds
+    from scan2cage.report.bounds_files import write_bounds
 
     z, z_source = _slice_height(bounds, cfg)
 
@@ -405,7 +407,7 @@ def _pipeline(log_path: Path, run: _Run, settings: dict[str, Any]) -> None:
         run.stage("audit", lambda: None)
 
     def figures() -> None:
-        from scan2cage.app.figures import plot_family
+        from scan2cage.report.plot_family import plot_family
 
         plot_family(run.tmp / "family.png", pf.points, pf.raw_inner, pf.raw_outer, pf.inner,
                     pf.outer, truth)
@@ -441,7 +443,7 @@ def _try_spatial(bounds: Bounds, cfg: RunConfig, run: _Run, attachments: dict[st
                 raise InvalidInput("P⁻ is empty in 3D")
             return folder
         from scan2cage.perception.cspace_volume import dilate_volume_bounds
-        from scan2cage.perception.pipeline import write_bounds
+        from scan2cage.report.bounds_files import write_bounds
 
         cb = dilate_volume_bounds(bounds, r, bounds.surface)
         run.doc["cspace"] = cb.stats.get("cspace")
@@ -563,12 +565,14 @@ def _audit_spatial_stage(truth, family: ShapeFamily, family_map: CageMap, bounds
 def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                settings: dict[str, Any], *, name: str | None = None,
                progress: bool = False, fp: dict[str, str] | None = None,
-               failure_dir: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+               failure_dir: str | os.PathLike[str] | None = None,
+               threads: int | None = None) -> dict[str, Any]:
     """Run the pipeline on one log and write ``out_dir`` (replaced atomically); the result doc.
 
     ``fp``: the log's fingerprint when the caller has already taken it (a batch does).
     ``failure_dir``: where a failure result goes instead (``run`` keeps an earlier good
     result in ``out_dir``); the caller checks both folders first (``prepare_output_dir``).
+    ``threads``: the size of the multi-view thread pools (None: every CPU).
 
     Errors become a failure result (``status`` = ``failed``) with the error's type and
     message; KeyboardInterrupt leaves the previous ``out_dir`` untouched.
@@ -583,7 +587,7 @@ def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
                desc=log_path.name)
     tmp = make_temp_dir(out)
     try:  # from here on, an interrupt (Ctrl-C) removes tmp
-        run = _Run(tmp, bar)
+        run = _Run(tmp, bar, threads=threads)
         doc = run.doc
         doc.update({"schema": RESULT_SCHEMA, "scan2cage_version": scan2cage_version(),
                     "object": name or log_path.stem, "log": str(log_path),

@@ -1,42 +1,29 @@
-"""A log → sound bounds → files: ``compute_bounds`` and ``write_bounds`` (the ``bounds`` command).
+"""A log → sound bounds: ``compute_bounds`` (the ``bounds`` command's work).
 
-``write_bounds`` fills a temporary directory next to the output and renames
-it into place at the end, so a failure never leaves a half-written output.
+:func:`~scan2cage.report.bounds_files.write_bounds` writes them.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
-import resource
-import shutil
 import time
-import tracemalloc
-from collections.abc import Callable, Sequence
-from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import shapely
-from shapely.geometry import MultiPolygon, box
+from shapely.geometry import box
 
 from scan2cage.errors import InvalidInput
-from scan2cage.geometry.planar import polygon_to_geojson
 from scan2cage.ingest.loader import open_range_log
-from scan2cage.output import commit_dir, json_default, make_temp_dir, write_error
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.bounds import Bounds, validate_roi
-from scan2cage.perception.figure import plot_bounds
 from scan2cage.perception.planar import PlanarCarver
 from scan2cage.perception.scene_objects import SceneObjects, find_objects
 from scan2cage.perception.volume import VolumeCarver
 
-__all__ = ["BOUNDS_FORMAT_VERSION", "bound_shapes", "compute_bounds", "surface_geojson",
-           "write_bounds"]
-
-BOUNDS_FORMAT_VERSION = 1
+__all__ = ["bound_shapes", "compute_bounds"]
 
 
 def _objects_of(log_path, fixed_frame, topics, max_range, gap_ns,
@@ -74,50 +61,41 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
     :class:`InvalidInput` when the ROI holds no return.
     """
     a = assumptions or SensorAssumptions()
-    started = not tracemalloc.is_tracing()
-    if started:
-        tracemalloc.start()
-    tracemalloc.reset_peak()
     t0 = time.perf_counter()
-    try:
-        gap_ns = None if max_tf_gap is None else round(max_tf_gap * 1e9)
-        with open_range_log(log_path, fixed_frame, topics, max_range=max_range,
-                            max_tf_gap_ns=gap_ns) as src:
-            report = src.report
-            dim = report.dimension
-            box_ = roi if roi is not None else (report.scene.roi if report.scene else None)
-            scene = None
-            if box_ is None and dim == 3:  # find the objects on the support plane
-                scene = _objects_of(log_path, fixed_frame, topics, max_range, gap_ns)
-                if not 1 <= scene_object <= len(scene.objects):
-                    raise InvalidInput(f"{log_path}: object {scene_object} asked for, but "
-                                       f"{len(scene.objects)} stand on the support plane")
-                box_ = scene.objects[scene_object - 1][0]
-                z_cut = scene.z_cut if z_cut is None else z_cut
-            if box_ is None:
-                raise InvalidInput(f"{log_path}: no region of interest: give one (--roi) or "
-                                   f"record it in the log's scan2cage.scene metadata "
-                                   f"(`scan2cage info` suggests one)")
-            box_ = validate_roi(box_, dim)
-            if dim == 2:
-                if z_cut is not None:
-                    raise InvalidInput("a height cut (z_cut) needs 3D data; this log is 2D")
-                carver: PlanarCarver | VolumeCarver = PlanarCarver(box_, a)
-            else:
-                carver = VolumeCarver(box_, a, z_cut=z_cut, surface_reach=0.0)
-            records = src.records()
-            if progress:
-                from tqdm import tqdm
+    gap_ns = None if max_tf_gap is None else round(max_tf_gap * 1e9)
+    with open_range_log(log_path, fixed_frame, topics, max_range=max_range,
+                        max_tf_gap_ns=gap_ns) as src:
+        report = src.report
+        dim = report.dimension
+        box_ = roi if roi is not None else (report.scene.roi if report.scene else None)
+        scene = None
+        if box_ is None and dim == 3:  # find the objects on the support plane
+            scene = _objects_of(log_path, fixed_frame, topics, max_range, gap_ns)
+            if not 1 <= scene_object <= len(scene.objects):
+                raise InvalidInput(f"{log_path}: object {scene_object} asked for, but "
+                                   f"{len(scene.objects)} stand on the support plane")
+            box_ = scene.objects[scene_object - 1][0]
+            z_cut = scene.z_cut if z_cut is None else z_cut
+        if box_ is None:
+            raise InvalidInput(f"{log_path}: no region of interest: give one (--roi) or "
+                               f"record it in the log's scan2cage.scene metadata "
+                               f"(`scan2cage info` suggests one)")
+        box_ = validate_roi(box_, dim)
+        if dim == 2:
+            if z_cut is not None:
+                raise InvalidInput("a height cut (z_cut) needs 3D data; this log is 2D")
+            carver: PlanarCarver | VolumeCarver = PlanarCarver(box_, a)
+        else:
+            carver = VolumeCarver(box_, a, z_cut=z_cut, surface_reach=0.0)
+        records = src.records()
+        if progress:
+            from tqdm import tqdm
 
-                records = tqdm(records, desc="bounds", unit="msg")
-            for record in records:
-                carver.add(record)
-            bounds = carver.bounds()
-            ingest = report.to_dict()
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        if started:
-            tracemalloc.stop()
+            records = tqdm(records, desc="bounds", unit="msg")
+        for record in records:
+            carver.add(record)
+        bounds = carver.bounds()
+        ingest = report.to_dict()
     if len(bounds.points) == 0:
         raise InvalidInput(f"{log_path}: the region of interest {box_} holds no return (used "
                            f"{ingest['messages_used_total']} messages); check --roi and "
@@ -133,13 +111,7 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
     stats["ingest"] = ingest
     stats["fixed_frame"] = ingest["fixed_frame"]
     stats["timings_s"] = {**stats.get("timings_s", {}), "total_s": time.perf_counter() - t0}
-    stats["peak_memory_bytes"] = {"traced_python": int(peak),
-                                  "max_rss_process": _max_rss_bytes()}
     return dataclasses.replace(bounds, assumptions=a, stats=stats)
-
-
-def _max_rss_bytes() -> int:
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
 def bound_shapes(bounds: Bounds) -> tuple[Any, Any]:
@@ -149,69 +121,3 @@ def bound_shapes(bounds: Bounds) -> tuple[Any, Any]:
         return (bounds.inner.polygons().intersection(roi),
                 bounds.outer.polygons().intersection(roi))
     return bounds.inner.mesh(), bounds.outer.mesh()
-
-
-def _geojson(geom: Any, bound: str) -> dict[str, Any]:
-    polys = [p for p in shapely.get_parts(geom) if p.geom_type == "Polygon" and not p.is_empty]
-    out = polygon_to_geojson(MultiPolygon(polys))
-    out["features"][0]["properties"] = {"bound": bound, "units": "m"}
-    return out
-
-
-def surface_geojson(surface: Any) -> dict[str, Any]:
-    """The observed surface elements as GeoJSON LineStrings, each with its ``tolerance`` (m)."""
-    return {"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {"tolerance": float(w), "units": "m"},
-         "geometry": {"type": "LineString", "coordinates": seg.tolist()}}
-        for seg, w in zip(surface.vertices, surface.tolerance, strict=True)]}
-
-
-def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str], *,
-                 extra: Callable[[Path], Any] | None = None) -> Path:
-    """Write ``inner``/``outer`` (.geojson in 2D, .ply in 3D), ``bounds.json`` and ``bounds.png``,
-    and the observed surface with each element's tolerance (``surface.geojson``, 2D).
-    ``extra`` writes more into the finished folder before it is put in place (the
-    ``bounds`` command's scene.mcap), so its failure too leaves nothing.
-
-    An existing ``out_dir`` is replaced only once everything is written.
-    """
-    out = Path(out_dir)
-    tmp = make_temp_dir(out)
-    try:
-        inner, outer = bound_shapes(bounds)
-        files = {}
-        if bounds.dimension == 2:
-            for name, geom in (("inner", inner), ("outer", outer)):
-                (tmp / f"{name}.geojson").write_text(json.dumps(_geojson(geom, name)))
-                files[name] = f"{name}.geojson"
-            measures = {"inner_area_m2": inner.area, "outer_area_m2": outer.area}
-            if bounds.surface is not None:
-                (tmp / "surface.geojson").write_text(json.dumps(surface_geojson(bounds.surface)))
-                files["surface"] = "surface.geojson"
-        else:
-            for name, mesh in (("inner", inner), ("outer", outer)):
-                if len(mesh.faces) == 0:  # no file: a PLY of 0 vertices is one many readers
-                    files[name] = None    # (Open3D) refuse; bounds.json says it is empty
-                    continue
-                mesh.export(tmp / f"{name}.ply", file_type="ply")
-                files[name] = f"{name}.ply"
-            measures = {"inner_volume_m3": float(abs(inner.volume)) if len(inner.faces) else 0.0,
-                        "outer_volume_m3": float(abs(outer.volume)) if len(outer.faces) else 0.0}
-        doc = {
-            "format": "scan2cage.bounds", "version": BOUNDS_FORMAT_VERSION,
-            "dimension": bounds.dimension, "units": "m", "roi": list(bounds.roi),
-            "files": files, "assumptions": bounds.assumptions.to_dict(),
-            "exported": measures, **bounds.stats,
-        }
-        (tmp / "bounds.json").write_text(json.dumps(doc, indent=2, default=json_default))
-        plot_bounds(bounds, tmp / "bounds.png")
-        if extra is not None:
-            extra(tmp)
-        commit_dir(tmp, out, "bounds")
-    except OSError as exc:  # a full disk, a folder gone read-only
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise write_error(out, exc) from exc
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
