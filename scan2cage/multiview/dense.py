@@ -157,7 +157,7 @@ class _Side:
 
 def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOptions,
                 pose_error_m: float, pose_error_rad: float, max_eps_m: float,
-                see_through_fraction: float = 0.25) -> DenseDepth:
+                see_through_fraction: float = 0.25, reach_m: float = 0.0) -> DenseDepth:
     """Dense depth of every registered view of ``model`` (module docstring), as ray bundles.
 
     ``pose_error_m``/``_rad`` bound the poses' error (as for the sparse ε);
@@ -167,9 +167,12 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
     beyond it, as :mod:`~scan2cage.multiview.visibility` does for sparse
     points: the signature of SGBM's edge fattening at depth discontinuities).
     Views that find no partner, and pairs that cannot be rectified, are counted skips.
+    Only the pixels whose rays meet ``roi`` grown by ``reach_m`` are matched (the carver's
+    reach around the region: nothing else can be carved).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     pairs, skipped = _pairs(model, options)
+    t_pairs = time.process_time() - c0
     views = sorted({v for pair in pairs for v in pair})
     grids = {v: _grid(model.views[v].camera, options.max_side) for v in views}
     outputs = {v: virtual_pinhole(model.views[v].camera, options.grid_side) for v in views}
@@ -177,9 +180,15 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
     for reason in skipped.values():
         skips[reason] = skips.get(reason, 0) + 1
 
+    crop = (*(np.asarray(roi[:3]) - reach_m), *(np.asarray(roi[3:]) + reach_m))
+
+    clocks: list[dict[str, float]] = []
+
     def run(pair):
-        return _match_pair(model, pair, grids, outputs, roi, options, pose_error_m,
-                           pose_error_rad)
+        clock: dict[str, float] = {}
+        clocks.append(clock)
+        return _match_pair(model, pair, grids, outputs, roi, crop, options, pose_error_m,
+                           pose_error_rad, clock)
 
     threads = options.num_threads or _threads()
     cv2.setNumThreads(1)  # parallel over pairs instead; keeps runs reproducible
@@ -189,6 +198,7 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
     else:
         results = [run(p) for p in pairs]
     t_match = time.perf_counter() - t0
+    c1 = time.process_time()
     sides: dict[int, list[_Side]] = {v: [] for v in views}
     for result in results:
         if isinstance(result, str):
@@ -217,8 +227,10 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
         dropped["on a depth region's rim or seen at a grazing angle"] += int(oblique.sum())
         r[oblique], eps[oblique] = np.nan, np.nan
         fused[v] = (r, eps)
+    c2 = time.process_time()
     dropped["seen through by another view"] = _drop_seen_through(model, outputs, fused,
                                                                  see_through_fraction)
+    c3 = time.process_time()
     for entry, v in zip(per_view, views, strict=True):
         if v not in fused:
             continue
@@ -249,6 +261,13 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
         "eps_m": ({f"p{q}": float(np.percentile(eps_all, q)) for q in (10, 50, 90)}
                   | {"max": float(eps_all.max())}) if len(eps_all) else {},
         "timings_s": {"matching": t_match, "total": time.perf_counter() - t0},
+        # CPU seconds per step, summed over the threads (the machine may be shared)
+        "cpu_s": {"pairs": t_pairs,
+                  **{k: sum(c.get(k, 0.0) for c in clocks)
+                     for k in ("rectify", "sgbm", "checks", "grid")},
+                  "fusion": c2 - c1, "see_through": c3 - c2,
+                  "bundles": time.process_time() - c3,
+                  "total": time.process_time() - c0},
     }
     return DenseDepth(bundles, eps_all, report)
 
@@ -407,9 +426,12 @@ def _grey(image: np.ndarray, grid: CameraModel) -> np.ndarray:
 
 
 def _match_pair(model: SparseModel, pair: tuple[int, int], grids: dict[int, CameraModel],
-                outputs: dict[int, CameraModel], roi: tuple[float, ...], o: DenseOptions,
-                e_t: float, e_r: float) -> list[_Side] | str:
-    """Both views' depth and ε on their grids from one rectified pair, or why it was skipped."""
+                outputs: dict[int, CameraModel], roi: tuple[float, ...],
+                crop: tuple[float, ...], o: DenseOptions, e_t: float, e_r: float,
+                clock: dict[str, float]) -> list[_Side] | str:
+    """Both views' depth and ε on their grids from one rectified pair, or why it was skipped;
+    ``clock`` gets the thread's CPU seconds per step."""
+    tick = time.thread_time()
     a, b = pair
     ga, gb = grids[a], grids[b]
     if (ga.width, ga.height) != (gb.width, gb.height):
@@ -457,13 +479,22 @@ def _match_pair(model: SparseModel, pair: tuple[int, int], grids: dict[int, Came
     d_lo = math.floor(f * baseline / z_far)
     d_hi = math.ceil(f * baseline / z_near) + 1
     left, right = rect
+    clock["rectify"], tick = time.thread_time() - tick, time.thread_time()
     span = min(16 * math.ceil((d_hi - d_lo) / 16), 16 * (o.max_disparities // 16))
     if d_lo >= left.shape[1]:
         return "disparities of the region exceed the image width"
-    disp_l = _sgbm(left, right, d_lo, span, o)
-    disp_r = _sgbm(right[:, ::-1].copy(), left[:, ::-1].copy(), d_lo, span, o)[:, ::-1]
+    # match only where the rays can reach the grown region (nothing else is carved)
+    rows_l, cols_l = _window(crop, pa, r1, p1, vertical, mirror, left.shape)
+    rows_r, cols_r = _window(crop, pb, r2, p2, vertical, mirror, left.shape)
+    rows = (min(rows_l[0], rows_r[0]), max(rows_l[1], rows_r[1]))
+    w = left.shape[1]
+    disp_l = _sgbm(left, right, d_lo, span, o, rows, cols_l)
+    disp_r = _sgbm(right[:, ::-1].copy(), left[:, ::-1].copy(), d_lo, span, o, rows,
+                   (w - cols_r[1], w - cols_r[0]))[:, ::-1]
+    clock["sgbm"], tick = time.thread_time() - tick, time.thread_time()
     disp_l = _lr_check(disp_l, disp_r, o.lr_tolerance_px, sign=-1)
     disp_r = _lr_check(disp_r, disp_l, o.lr_tolerance_px, sign=+1)
+    clock["checks"], tick = time.thread_time() - tick, time.thread_time()
     sides = []
     for view, r, p, disp in ((a, r1, p1, disp_l), (b, r2, p2, disp_r)):
         other = b if view == a else a
@@ -471,6 +502,7 @@ def _match_pair(model: SparseModel, pair: tuple[int, int], grids: dict[int, Came
         rng, eps = _depth_on_grid(g, r, p, disp, vertical, mirror, f, baseline,
                                   model.poses[view], model.poses[other][:3, 3], o, e_t, e_r)
         sides.append(_Side(view, g, rng, eps))
+    clock["grid"] = time.thread_time() - tick
     return sides
 
 
@@ -482,26 +514,58 @@ def _shared_points(model: SparseModel, a: int, b: int, roi: tuple[float, ...]) -
     return x[np.all((x >= roi[:3]) & (x <= roi[3:]), axis=1)]
 
 
-def _sgbm(left: np.ndarray, right: np.ndarray, d_lo: int, span: int, o: DenseOptions
-          ) -> np.ndarray:
-    """Disparity (pixels, float) of ``left`` against ``right`` in [d_lo, d_lo + span); NaN
-    where SGBM found none.
+def _window(box: tuple[float, ...], pose: np.ndarray, r: np.ndarray, p: np.ndarray,
+            vertical: bool, mirror: bool, shape: tuple[int, ...]
+            ) -> tuple[tuple[int, int], tuple[int, int]]:
+    """Rows and columns [start, stop) of the oriented rectified image that the box
+    projects into (its corners' bounding box: the box is convex); all of the image
+    when a corner is not in front of the camera."""
+    h, w = shape
+    corners = np.array([[x, y, z] for x in box[0::3] for y in box[1::3] for z in box[2::3]])
+    inv = np.linalg.inv(pose)
+    rect = (r @ (inv[:3, :3] @ corners.T + inv[:3, 3:])).T
+    if not np.all(rect[:, 2] > 1e-9):
+        return (0, h), (0, w)
+    x = p[0, 0] * rect[:, 0] / rect[:, 2] + p[0, 2]
+    y = p[1, 1] * rect[:, 1] / rect[:, 2] + p[1, 2]
+    if vertical:
+        x, y = y, x
+    if mirror:
+        x = (w - 1) - x
+    margin = 2  # the rectified pixel holding a corner, and its bilinear neighbour
+    rows = (max(math.floor(y.min()) - margin, 0), min(math.ceil(y.max()) + margin + 1, h))
+    cols = (max(math.floor(x.min()) - margin, 0), min(math.ceil(x.max()) + margin + 1, w))
+    return rows, cols
+
+
+def _sgbm(left: np.ndarray, right: np.ndarray, d_lo: int, span: int, o: DenseOptions,
+          rows: tuple[int, int], cols: tuple[int, int]) -> np.ndarray:
+    """Disparity (pixels, float) of ``left`` against ``right`` in [d_lo, d_lo + span) on the
+    window ``rows`` × ``cols`` of ``left``; NaN outside it and where SGBM found none.
 
     SGBM leaves the first minDisparity + numDisparities columns unmatched, so the
-    right image is shifted by ``d_lo`` and both are padded by ``span`` columns: every
-    column of ``left`` is searched.
+    right image is shifted by ``d_lo`` and both get ``span`` more columns on the left
+    (image content where there is some, else the edge repeated): every column of the
+    window is searched.
     """
+    out = np.full(left.shape, np.nan, dtype=np.float32)
+    (r0, r1), (c0, c1) = rows, cols
+    if r1 <= r0 or c1 <= c0:
+        return out
     block = o.block_size
     matcher = cv2.StereoSGBM_create(
         minDisparity=0, numDisparities=span, blockSize=block, P1=8 * block * block,
         P2=32 * block * block, disp12MaxDiff=-1, uniquenessRatio=o.uniqueness_ratio,
         speckleWindowSize=0, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    lp = np.pad(left, ((0, 0), (span, 0)), mode="edge")
-    rp = np.ascontiguousarray(np.pad(right, ((0, 0), (span + d_lo, 0)),
-                                     mode="edge")[:, : lp.shape[1]])
+    x = np.arange(c0 - span, c1)
+    w = left.shape[1]
+    lp = np.ascontiguousarray(left[r0:r1, np.clip(x, 0, w - 1)])
+    rp = np.ascontiguousarray(right[r0:r1, np.clip(x - d_lo, 0, w - 1)])
     raw = matcher.compute(lp, rp)[:, span:].astype(np.float32) / 16.0
-    raw[(raw < 0) | (left == 0) | (_texture(left, block) < o.min_texture)] = np.nan
-    return raw + d_lo
+    win = left[r0:r1, c0:c1]
+    raw[(raw < 0) | (win == 0) | (_texture(win, block) < o.min_texture)] = np.nan
+    out[r0:r1, c0:c1] = raw + d_lo
+    return out
 
 
 def _texture(img: np.ndarray, block: int) -> np.ndarray:

@@ -36,6 +36,7 @@ distribution and every pixel dropped or pair skipped, with the reason.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -150,7 +151,8 @@ def multiview_rays(log_path: str | os.PathLike[str], *, fixed_frame: str | None 
         t2 = time.perf_counter()
         dense = dense_depth(model, box, opts.dense, carving.pose_error_translation,
                             a.pose_error_rotation + model.extra_pose_error_rad,
-                            _noise_cap(opts, a), opts.see_through_fraction)
+                            _noise_cap(opts, a), opts.see_through_fraction,
+                            reach_m=_carver_reach(a))
         timings["dense_depth"] = time.perf_counter() - t2
         if dense.bundles:
             least = float(dense.eps.min())
@@ -168,11 +170,18 @@ def multiview_rays(log_path: str | os.PathLike[str], *, fixed_frame: str | None 
 
 
 def carve(rays: MultiviewRays, *, z_cut: float | None = None) -> Bounds:
-    """P⁻ and P⁺ from the rays, by the range-data carver, with the reconstruction report."""
+    """P⁻ and P⁺ from the rays, by the range-data carver, with the reconstruction report and
+    the observed surface (``Bounds.surface``: every return a point element, the triangles of
+    neighbouring dense pixels) for the finger-radius C-space."""
     t0 = time.perf_counter()
-    carver = VolumeCarver(rays.roi, rays.carving, z_cut=z_cut)
-    for bundle in [*rays.bundles, *(rays.dense.bundles if rays.dense else [])]:
+    carver = VolumeCarver(rays.roi, rays.carving, z_cut=z_cut, surface_reach=0.0)
+    for bundle in rays.bundles:
         carver.add(bundle)
+    # a dense pixel lies on its grid pixel's ray: no lateral (snapping) error, only the poses'
+    dense_pose = (rays.carving.pose_error_translation,
+                  rays.declared.pose_error_rotation + rays.model.extra_pose_error_rad)
+    for bundle in rays.dense.bundles if rays.dense else []:
+        carver.add(bundle, pose_error=dense_pose)
     bounds = carver.bounds()
     timings = {**rays.timings_s, "carving": time.perf_counter() - t0}
     timings["total"] = sum(timings.values())
@@ -212,6 +221,13 @@ def _bounded_points(model: SparseModel, opts: MultiviewOptions, a: SensorAssumpt
         a, range_noise=float(kept.min()) if len(kept) else 0.0,
         pose_error_translation=e_t, pose_error_rotation=e_r + lateral)
     return points, carving, bundles
+
+
+def _carver_reach(a: SensorAssumptions) -> float:
+    """How far beyond the ROI a ray may still carve: the carver's padding (ρ rounded up to
+    voxels, + 2 voxels; + 1 for the grid's rounding) plus ρ."""
+    v = a.voxel_size
+    return (math.ceil(a.min_feature_radius / v) + 3) * v + a.min_feature_radius
 
 
 def _noise_cap(opts: MultiviewOptions, a: SensorAssumptions) -> float:

@@ -37,6 +37,7 @@ that move above the cut — the same as raising the ROI floor to ``z_cut``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Iterable
@@ -440,11 +441,16 @@ class VolumeCarver:
                 free = np.where(~ret & fin, b.max_range - eps - NUMERIC_MARGIN, free)
             return np.where(free > 0, free, np.nan)
 
-    def add(self, b: RayBundle) -> None:
-        """Carve one frame and mark its returns' certainly-occupied voxels."""
+    def add(self, b: RayBundle, pose_error: tuple[float, float] | None = None) -> None:
+        """Carve one frame and mark its returns' certainly-occupied voxels.
+
+        ``pose_error`` (e_t metres, e_r radians) replaces the assumptions' pose error for
+        this frame (e.g. dense multi-view depth, whose rays carry no lateral snapping error).
+        """
         _check_bundle(b)
         t0 = time.perf_counter()
-        a = self.a
+        a = self.a if pose_error is None else dataclasses.replace(
+            self.a, pose_error_translation=pose_error[0], pose_error_rotation=pose_error[1])
         o = np.asarray(b.origin, dtype=float)
         dirs = np.asarray(b.directions, dtype=float)
         r = np.asarray(b.ranges, dtype=float)
