@@ -73,9 +73,9 @@ def main() -> None:
             for dense in ([DenseOptions()] if args.no_sparse_only else [None, DenseOptions()]):
                 options = MultiviewOptions(selection=ViewSelection(max_views=n), sfm=sfm,
                                            dense=dense)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 bounds = multiview_bounds(log, assumptions=MUG, options=options)
-                wall = time.perf_counter() - t0
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 s, mv = bounds.stats, bounds.stats["multiview"]
                 rec, t = mv["reconstruction"], s["timings_s"]
                 reproj = rec["reprojection_error_px"]
@@ -90,8 +90,13 @@ def main() -> None:
                       f"{wall:7.2f} {rec['views_registered']:4d} {rec['points']:6d} "
                       f"{mv['points_used']:6d} {reproj['mean']:5.2f}/{reproj['max']:5.2f}px "
                       f"{s['unknown_fraction']:8.3f} {cover} {eps}  {rec['path']}")
+                print(f"      CPU {cpu:.1f} s (wall/CPU {wall / cpu:.2f})" + (
+                    "; dense CPU s: " + ", ".join(f"{k} {v:.2f}" for k, v in d["cpu_s"].items())
+                    + f"; {d['pairs']} pairs, {d['pixels_kept']} pixels kept, dropped "
+                    f"{sum(d['pixels_dropped'].values())}" if d else ""))
     print("times in seconds; 'points' = reading, pose check, ε and filters; "
-          "reproj = mean/max reprojection error; cover = median dense coverage per view")
+          "reproj = mean/max reprojection error; cover = median dense coverage per view; "
+          "the machine may be shared: compare CPU seconds and the wall/CPU ratio")
 
 
 if __name__ == "__main__":

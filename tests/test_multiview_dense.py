@@ -19,6 +19,7 @@ from scan2cage.ingest.loader import open_view_log
 from scan2cage.multiview.dense import DenseOptions, _fuse, _lr_check, dense_depth
 from scan2cage.multiview.pipeline import MultiviewOptions, carve, multiview_rays
 from scan2cage.perception.assumptions import SensorAssumptions
+from scan2cage.perception.volume import VolumeCarver
 from scan2cage.synthetic.viewpoints import PoseNoise
 
 NOISE = PoseNoise(0.001, math.radians(0.1))
@@ -153,3 +154,24 @@ def test_bad_dense_options():
         DenseOptions(block_size=4)
     with pytest.raises(InvalidInput, match="disparity_error_px"):
         DenseOptions(disparity_error_px=0.0)
+
+
+def test_dense_rays_are_carved_with_the_poses_error_not_the_sparse_snapping_angle(runs):
+    """The sparse rays' lateral angle (keypoint error and snapping to their ray grid) widens
+    the carving's rotation error; a dense pixel lies on its own grid ray, so its frame is
+    carved with the declared pose error: exactly as a carver declaring only that would."""
+    _, rays, _ = runs["torus"]
+    declared = rays.declared.pose_error_rotation
+    assert rays.carving.pose_error_rotation > declared + 1e-4  # the snapping angle
+    frame = rays.dense.bundles[0]
+    plain = VolumeCarver(rays.roi, dataclasses.replace(rays.carving,
+                                                       pose_error_rotation=declared))
+    plain.add(frame)
+    chosen = VolumeCarver(rays.roi, rays.carving)
+    chosen.add(frame, pose_error=(rays.carving.pose_error_translation, declared))
+    widened = VolumeCarver(rays.roi, rays.carving)
+    widened.add(frame)
+    assert np.array_equal(chosen.covered, plain.covered)
+    assert chosen.covered.sum() > widened.covered.sum()
+    bounds = carve(rays)
+    assert bounds.surface is not None and len(bounds.surface.tolerance) > 0

@@ -82,7 +82,10 @@ class DenseOptions:
     neighbours: int = 4  # partners each view picks (a pair serves both of its views)
     min_angle_deg: float = 5.0  # triangulation angle at the view's sparse points
     max_angle_deg: float = 45.0
-    target_angle_deg: float = 22.0  # wider: smaller ε, but SGBM matches less of a curved surface
+    #: wider: smaller ε, but SGBM matches less of a curved surface, and false matches grow: on
+    #: the 24-view sample mug, 30° (unknown fraction 0.47) left 4 of 283,000 kept pixels
+    #: 1.1–1.6 ε in front of the surface after every check; 22° (0.58) none of 157,000
+    target_angle_deg: float = 22.0
     min_overlap: float = 0.2  # fraction of the view's sparse points the partner sees too
     max_side: int = 640  # images are matched at this longest side at most
     #: longest side of each view's output ray grid (pixels sample the full-resolution

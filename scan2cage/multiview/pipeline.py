@@ -25,8 +25,7 @@ derived from the images (and written in the result's ``assumptions``):
 
 Sparse points give loose bounds: ``stats["unknown_fraction"]`` says how
 much of the region stayed undecided; no surface is invented between points.
-So, when ``MultiviewOptions.dense`` is given (off by default: see its note), each
-registered view also gets
+So, unless ``MultiviewOptions.dense`` is None, each registered view also gets
 a dense depth map from rectified pairs (:mod:`dense`), carved beside the
 sparse points as one image-organised RayBundle per view with its own ε per
 pixel; ``stats["multiview"]["dense"]`` reports its coverage per view, the ε
@@ -72,11 +71,12 @@ class MultiviewOptions:
     max_carving_noise_m: float | None = None  # None: 0.45 · min_thickness
     carving_noise_quantile: float = 0.8  # and drop points with ε above this quantile of ε
     max_grid_side: int = 1024  # longest side of the rays' virtual pinhole grid (module rays)
-    #: dense per-view depth (module dense), carved beside the sparse points; None (the
-    #: default): sparse only. Off by default: on the synthetic torus a few dense pixels in
-    #: 10⁵ (grazing views of the table) lie beyond their ε, so the per-pixel noise
-    #: assumption is not yet sound (tests/test_multiview_dense.py, the strict xfail).
-    dense: DenseOptions | None = None
+    #: dense per-view depth (module dense), carved beside the sparse points (on by default:
+    #: sparse points alone leave C⁻ empty and most of the region unknown); None: sparse only.
+    #: Its soundness rests on ``DenseOptions.disparity_error_px`` (reported with the
+    #: assumptions), checked against the truth on synthetic scenes
+    #: (tests/test_multiview_dense*.py).
+    dense: DenseOptions | None = field(default_factory=DenseOptions)
     topics: tuple[str, ...] | None = None
     max_tf_gap_ns: int | None = None  # None: derived from the log's TF rate (ingest.sync)
 
