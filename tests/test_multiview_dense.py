@@ -175,3 +175,13 @@ def test_dense_rays_are_carved_with_the_poses_error_not_the_sparse_snapping_angl
     assert chosen.covered.sum() > widened.covered.sum()
     bounds = carve(rays)
     assert bounds.surface is not None and len(bounds.surface.tolerance) > 0
+
+
+def test_views_without_enough_overlap_are_counted_skips(runs):
+    """Each view's partners must see ``min_overlap`` of its sparse points; no view shares
+    all of its points with another, so every view is a counted skip, not an empty result."""
+    _, rays, _ = runs["torus"]
+    result = dense_depth(rays.model, rays.roi, DenseOptions(min_overlap=1.0), 0.0, 0.0, 0.005)
+    assert result.bundles == [] and result.report["pixels_kept"] == 0
+    assert result.report["skipped"] == {
+        "no partner view with enough overlap and baseline": len(rays.model.views)}
