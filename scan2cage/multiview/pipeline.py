@@ -25,8 +25,7 @@ derived from the images (and written in the result's ``assumptions``):
 
 Sparse points give loose bounds: ``stats["unknown_fraction"]`` says how
 much of the region stayed undecided; no surface is invented between points.
-So, when ``MultiviewOptions.dense`` is given (off by default: see its note), each
-registered view also gets
+So, unless ``MultiviewOptions.dense`` is None, each registered view also gets
 a dense depth map from rectified pairs (:mod:`dense`), carved beside the
 sparse points as one image-organised RayBundle per view with its own ε per
 pixel; ``stats["multiview"]["dense"]`` reports its coverage per view, the ε
@@ -36,6 +35,7 @@ distribution and every pixel dropped or pair skipped, with the reason.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -71,11 +71,12 @@ class MultiviewOptions:
     max_carving_noise_m: float | None = None  # None: 0.45 · min_thickness
     carving_noise_quantile: float = 0.8  # and drop points with ε above this quantile of ε
     max_grid_side: int = 1024  # longest side of the rays' virtual pinhole grid (module rays)
-    #: dense per-view depth (module dense), carved beside the sparse points; None (the
-    #: default): sparse only. Off by default: on the synthetic torus a few dense pixels in
-    #: 10⁵ (grazing views of the table) lie beyond their ε, so the per-pixel noise
-    #: assumption is not yet sound (tests/test_multiview_dense.py, the strict xfail).
-    dense: DenseOptions | None = None
+    #: dense per-view depth (module dense), carved beside the sparse points (on by default:
+    #: sparse points alone leave C⁻ empty and most of the region unknown); None: sparse only.
+    #: Its soundness rests on ``DenseOptions.disparity_error_px`` (reported with the
+    #: assumptions), checked against the truth on synthetic scenes
+    #: (tests/test_multiview_dense*.py).
+    dense: DenseOptions | None = field(default_factory=DenseOptions)
     topics: tuple[str, ...] | None = None
     max_tf_gap_ns: int | None = None  # None: derived from the log's TF rate (ingest.sync)
 
@@ -150,7 +151,8 @@ def multiview_rays(log_path: str | os.PathLike[str], *, fixed_frame: str | None 
         t2 = time.perf_counter()
         dense = dense_depth(model, box, opts.dense, carving.pose_error_translation,
                             a.pose_error_rotation + model.extra_pose_error_rad,
-                            _noise_cap(opts, a), opts.see_through_fraction)
+                            _noise_cap(opts, a), opts.see_through_fraction,
+                            reach_m=_carver_reach(a))
         timings["dense_depth"] = time.perf_counter() - t2
         if dense.bundles:
             least = float(dense.eps.min())
@@ -168,11 +170,18 @@ def multiview_rays(log_path: str | os.PathLike[str], *, fixed_frame: str | None 
 
 
 def carve(rays: MultiviewRays, *, z_cut: float | None = None) -> Bounds:
-    """P⁻ and P⁺ from the rays, by the range-data carver, with the reconstruction report."""
+    """P⁻ and P⁺ from the rays, by the range-data carver, with the reconstruction report and
+    the observed surface (``Bounds.surface``: every return a point element, the triangles of
+    neighbouring dense pixels) for the finger-radius C-space."""
     t0 = time.perf_counter()
-    carver = VolumeCarver(rays.roi, rays.carving, z_cut=z_cut)
-    for bundle in [*rays.bundles, *(rays.dense.bundles if rays.dense else [])]:
+    carver = VolumeCarver(rays.roi, rays.carving, z_cut=z_cut, surface_reach=0.0)
+    for bundle in rays.bundles:
         carver.add(bundle)
+    # a dense pixel lies on its grid pixel's ray: no lateral (snapping) error, only the poses'
+    dense_pose = (rays.carving.pose_error_translation,
+                  rays.declared.pose_error_rotation + rays.model.extra_pose_error_rad)
+    for bundle in rays.dense.bundles if rays.dense else []:
+        carver.add(bundle, pose_error=dense_pose)
     bounds = carver.bounds()
     timings = {**rays.timings_s, "carving": time.perf_counter() - t0}
     timings["total"] = sum(timings.values())
@@ -212,6 +221,13 @@ def _bounded_points(model: SparseModel, opts: MultiviewOptions, a: SensorAssumpt
         a, range_noise=float(kept.min()) if len(kept) else 0.0,
         pose_error_translation=e_t, pose_error_rotation=e_r + lateral)
     return points, carving, bundles
+
+
+def _carver_reach(a: SensorAssumptions) -> float:
+    """How far beyond the ROI a ray may still carve: the carver's padding (ρ rounded up to
+    voxels, + 2 voxels; + 1 for the grid's rounding) plus ρ."""
+    v = a.voxel_size
+    return (math.ceil(a.min_feature_radius / v) + 3) * v + a.min_feature_radius
 
 
 def _noise_cap(opts: MultiviewOptions, a: SensorAssumptions) -> float:
