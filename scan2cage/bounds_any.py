@@ -33,7 +33,7 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
                     topics: Sequence[str] | None = None, z_cut: float | None = None,
                     max_range: float = math.inf, max_tf_gap: float | None = None,
                     progress: bool = False, multiview: Any = None,
-                    scene_object: int = 1) -> Bounds:
+                    scene_object: int = 1, kind: str | None = None) -> Bounds:
     """P⁻ and P⁺ of the object in ``roi`` from whatever the log holds.
 
     ``roi`` and ``fixed_frame`` default to the log's ``scan2cage.scene``
@@ -42,7 +42,8 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
     interpolation for both. ``max_range`` and ``progress`` apply to range data, ``multiview`` (a
     :class:`~scan2cage.multiview.pipeline.MultiviewOptions`) to colour logs;
     ``z_cut`` to both (3D); ``scene_object`` picks which object on the support plane is
-    bounded (1: the largest) when a 3D range log records no ROI. Raises
+    bounded (1: the largest) when a 3D range log records no ROI; ``kind`` (``"range"`` or
+    ``"colour"``) is the log's kind when the caller has probed it already. Raises
     :class:`~scan2cage.errors.InvalidInput` when the log has neither usable range data
     nor colour images with a CameraInfo, naming each topic and why.
 
@@ -61,7 +62,7 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
                            f"{max_range!r}")
     try:
         bounds, kind = _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut,
-                               max_range, max_tf_gap, progress, multiview, scene_object)
+                               max_range, max_tf_gap, progress, multiview, scene_object, kind)
     except InvalidGeometry as exc:  # e.g. scans contradicting the assumptions: name the log
         if str(log_path) in str(exc):
             raise
@@ -70,9 +71,9 @@ def bounds_from_log(log_path: str | os.PathLike[str], fixed_frame: str | None = 
 
 
 def _bounds(log_path, fixed_frame, roi, assumptions, topics, z_cut, max_range, max_tf_gap,
-            progress, multiview, scene_object) -> tuple[Bounds, str]:
+            progress, multiview, scene_object, kind) -> tuple[Bounds, str]:
     """``bounds_from_log``'s work: the bounds and the log's kind of data."""
-    kind = log_data_kind(log_path, topics)
+    kind = kind or log_data_kind(log_path, topics)
     if kind == "range":
         from scan2cage.perception.pipeline import compute_bounds
 

@@ -224,14 +224,15 @@ def add_assumption_flags(p: argparse.ArgumentParser) -> None:
 
 def _bounds_assumptions(args: argparse.Namespace):
     """The assumptions of ``bounds``, resolved exactly as ``run`` resolves them: the flags,
-    then the log's declared values, then the defaults (``app.config.resolve_config``)."""
+    then the log's declared values, then the defaults (``app.config.resolve_config``); and
+    the log's kind of data, probed once."""
     from scan2cage.app.config import ASSUMPTION_NAMES, resolve_config, settings_from
     from scan2cage.app.probe import probe_log
 
     settings = settings_from({"topics": args.topics, "fixed_frame": args.fixed_frame,
                               **{name: getattr(args, name) for name in ASSUMPTION_NAMES}})
     facts, _ = probe_log(args.log, settings)
-    return resolve_config(settings, facts).assumptions
+    return resolve_config(settings, facts).assumptions, facts.kind
 
 
 _LOG_HELP = ("the recording: MCAP (.mcap), rosbag2 (.db3, or the bag's folder) or ROS 1 "
@@ -254,6 +255,20 @@ def _object_number(text: str) -> int:
 _MAX_TF_GAP = ("never interpolate a pose between TF samples farther apart than this; such "
                "messages are skipped and counted (default: 1.5 × each /tf edge's median "
                "sample interval, so one dropped sample is caught)")
+
+
+def _add_progress(p: argparse.ArgumentParser) -> None:
+    from scan2cage.app.progress import PROGRESS_HELP, PROGRESS_MODES
+
+    p.add_argument("--progress", choices=PROGRESS_MODES, default="auto", help=PROGRESS_HELP)
+
+
+def _progress(args: argparse.Namespace) -> str:
+    """The progress mode of this command: ``--progress``, ``auto`` resolved
+    (:func:`~scan2cage.app.progress.progress_mode`)."""
+    from scan2cage.app.progress import progress_mode
+
+    return progress_mode(args.progress, sys.stderr.isatty(), getattr(args, "program", False))
 
 
 def _add_bounds(sub) -> None:
@@ -291,25 +306,38 @@ def _add_bounds(sub) -> None:
     p.add_argument("--object", type=_object_number, default=1, dest="scene_object",
                    metavar="K", help=_OBJECT_HELP)
     add_assumption_flags(p)
+    _add_progress(p)
     from scan2cage.app.config import ASSUMPTION_NAMES
 
     # unset flags stay None: the log's declared assumptions come next, as for `run`
     p.set_defaults(run=_run_bounds, **dict.fromkeys(ASSUMPTION_NAMES))
 
 
+#: What ``bounds`` does, as its progress lines name it.
+_BOUNDS_STAGES = ("ingest", "bounds", "write")
+
+
 def _run_bounds(args: argparse.Namespace) -> int:
+    from scan2cage.app.progress import StageProgress
     from scan2cage.bounds_any import bounds_from_log
     from scan2cage.output import prepare_output_dir
     from scan2cage.perception.pipeline import write_bounds
     from scan2cage.report.scene_mcap import bounds_scene_doc, write_scene_mcap
 
     out = prepare_output_dir(args.output, "bounds", force=args.force)
-    bounds = bounds_from_log(args.log, args.fixed_frame, args.roi, _bounds_assumptions(args),
+    mode = _progress(args)  # a bar: the messages read; lines: the stages
+    stages = StageProgress("bounds", _BOUNDS_STAGES, mode if mode == "lines" else "none")
+    stages.start("ingest")
+    assumptions, kind = _bounds_assumptions(args)
+    stages.start("bounds")
+    bounds = bounds_from_log(args.log, args.fixed_frame, args.roi, assumptions,
                              topics=args.topics, z_cut=args.z_cut, max_range=args.max_range,
-                             max_tf_gap=args.max_tf_gap, progress=sys.stderr.isatty(),
-                             scene_object=args.scene_object)
+                             max_tf_gap=args.max_tf_gap, progress=mode == "bar",
+                             scene_object=args.scene_object, kind=kind)
+    stages.start("write")
     write_bounds(bounds, out, extra=lambda folder: write_scene_mcap(
         folder / "scene.mcap", bounds_scene_doc(bounds, args.log), folder, bounds))
+    stages.close()
     ingest = bounds.stats.get("ingest", {})
     skipped = ingest.get("messages_skipped_total", 0)
     kind = "multi-view " if bounds.stats.get("data_kind") == "colour" else ""
@@ -561,6 +589,7 @@ def _add_run(sub) -> None:
                    "earlier output of this command (a file, a folder of "
                    "other files), and replace an earlier result by a failure")
     _add_run_parameters(p)
+    _add_progress(p)
     p.set_defaults(run=_run_run)
 
 
@@ -575,13 +604,13 @@ def _run_run(args: argparse.Namespace) -> int:
     if stored is not None and stored["status"] != "failed":  # keep an earlier result
         failure_dir = prepare_output_dir(out.with_name(out.name + ".failed"), "run")
     settings = _settings(args)
-    doc = run_object(args.log, out, settings, progress=sys.stderr.isatty(),
-                     failure_dir=failure_dir)
-    if doc["status"] == "failed":
-        err = doc["error"]
-        print(f"scan2cage run: error: {err['message']}", file=sys.stderr)
-        if not err["expected"]:
-            print(err["traceback"], file=sys.stderr)
+    result = run_object(args.log, out, settings, progress=_progress(args),
+                        failure_dir=failure_dir)
+    if result.status == "failed":
+        err = result.error
+        print(f"scan2cage run: error: {err.message}", file=sys.stderr)
+        if not err.expected:
+            print(err.traceback, file=sys.stderr)
         if failure_dir is not None:
             print(f"{args.output}: the earlier result there is kept (--force replaces it)",
                   file=sys.stderr)
@@ -589,25 +618,26 @@ def _run_run(args: argparse.Namespace) -> int:
             else args.output
         print(f"failure report: {where / 'report.html'}", file=sys.stderr)
         return 2
-    space = doc["caging_space"]
-    where = f"slice z = {space['z_m']:.4g} m" if space["path"] == "slice" else space["path"]
-    print(f"{doc['object']}: {doc['cage']['count']} caging sets for the family "
-          f"({doc['cage_inner']['count']} for P⁻ alone), caged in {where}, "
-          f"{doc['run_time_s']:.1f} s")
-    for w in doc["warnings"]:
-        print(f"  warning ({w['stage']}): {w['message']}", file=sys.stderr)
-    audit = doc.get("audit")
+    space = result.caging_space
+    where = f"slice z = {space.z_m:.4g} m" if space.path == "slice" else space.path
+    print(f"{result.object}: {result.cage.family.count} caging sets for the family "
+          f"({result.cage.inner.count} for P⁻ alone), caged in {where}, "
+          f"{result.run_time_s:.1f} s")
+    for w in result.warnings:
+        print(f"  warning ({w.stage}): {w.message}", file=sys.stderr)
+    audit = result.audit
     if audit is not None:
         from scan2cage.app.verdict import audit_verdict
 
-        print(f"soundness audit: {audit_verdict(audit)} "
-              f"({audit['formations_checked']} formations checked, "
-              f"{audit['true_sets_found']} of {audit['true_sets']} true caging sets found)")
+        print(f"soundness audit: {audit_verdict(audit.to_dict())} "
+              f"({audit.formations_checked} formations checked, "
+              f"{audit.true_sets_found} of {audit.true_sets} true caging sets found)")
     print(f"report: {args.output / 'report.html'}")
-    if doc["status"] == "audit_failed":
+    if result.status == "audit_failed":
         from scan2cage.app.audit import failure_summary
 
-        print(f"scan2cage run: {failure_summary(audit)} (see the report)", file=sys.stderr)
+        print(f"scan2cage run: {failure_summary(audit.to_dict())} (see the report)",
+              file=sys.stderr)
         return 3
     return 0
 
@@ -638,15 +668,18 @@ def _add_batch(sub) -> None:
     p.add_argument("--dask-scheduler", metavar="ADDRESS", help="run on this dask.distributed "
                    "scheduler (e.g. tcp://host:8786) instead of local processes")
     _add_run_parameters(p)
+    _add_progress(p)
     p.set_defaults(run=_run_batch)
 
 
 def _run_batch(args: argparse.Namespace) -> int:
     from scan2cage.app.batch import print_summary, run_batch
 
+    mode = _progress(args) if args.progress != "auto" else \
+        "bar" if sys.stderr.isatty() else "lines"  # a batch's lines: one per finished log
     summary = run_batch(args.folder, args.output, _settings(args), jobs=args.jobs,
-                        dask_scheduler=args.dask_scheduler, progress=sys.stderr.isatty(),
-                        lines=not sys.stderr.isatty(), force=args.force)
+                        dask_scheduler=args.dask_scheduler, progress=mode == "bar",
+                        lines=mode == "lines", force=args.force)
     print_summary(summary)
     return summary.exit_code
 
@@ -771,6 +804,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from scan2cage.kernel_cache import announce_compiling
 
         announce_compiling(f"scan2cage {args.command}")
+    args.program = argv is None  # progress lines are the program's, not a Python caller's
     try:
         return args.run(args)
     except Scan2CageError as exc:

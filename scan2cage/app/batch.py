@@ -175,8 +175,8 @@ def process_object(log: str, out_root: str, name: str, settings: dict[str, Any],
         if _up_to_date(objects / name / "result.json", fp):
             return _stored_row(root, name, "up to date")
         _clean_leftovers(objects, name)
-        doc = run_object(log, objects / name, settings, name=name, fp=fp)
-    return _row(doc, name, "computed")
+        result = run_object(log, objects / name, settings, name=name, fp=fp)
+    return _row(result.to_json(), name, "computed")
 
 
 def _crash_row(exc: BaseException, log: str, out_root: str, name: str,

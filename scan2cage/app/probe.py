@@ -1,4 +1,10 @@
-"""What a log is before anything is computed from it: the facts parameters resolve against."""
+"""What a log is before anything is computed from it: the facts parameters resolve against.
+
+A run probes its log once: one opening classifies the data (range or colour) and
+reads the topics' dimension and the ground-truth attachments; the kind is then
+handed to the bounds (``bounds_from_log(kind=...)``), which open the log once more to
+stream it with the resolved parameters.
+"""
 
 from __future__ import annotations
 
@@ -17,15 +23,16 @@ def probe_log(log_path: Path, settings: dict[str, Any]) -> tuple[LogFacts, dict[
 
     ``settings`` (``config.settings_from``) may name the topics and the fixed frame to read.
     """
-    from scan2cage.ingest.loader import log_data_kind, open_range_log, open_view_log
+    from scan2cage.ingest.loader import LogIngest, data_kind
+    from scan2cage.ingest.source import open_log
 
     topics = settings.get("topics", {}).get("value")
     frame = settings.get("fixed_frame", {}).get("value")
-    kind = log_data_kind(log_path, topics)  # the same routing as bounds_from_log
-    opener = open_range_log if kind == "range" else open_view_log
-    with opener(log_path, frame, topics) as src:
-        attachments = dict(src.report.ground_truth)
-        dimension = src.report.dimension
+    with open_log(log_path) as log:
+        kind = data_kind(log, topics)  # the same routing as bounds_from_log
+        report = LogIngest(log, kind, frame, topics).report
+        attachments = dict(report.ground_truth)
+        dimension = report.dimension
     generation = None
     if "generation.json" in attachments:
         try:

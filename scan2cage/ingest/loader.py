@@ -60,6 +60,7 @@ __all__ = [
     "IngestReport",
     "LogIngest",
     "SceneMetadata",
+    "data_kind",
     "log_data_kind",
     "open_range_log",
     "open_view_log",
@@ -156,7 +157,7 @@ class IngestReport:
 class LogIngest:
     """An open log with its topics chosen; ``records()`` (range data) or ``views()`` (colour)."""
 
-    def __init__(self, path: str | os.PathLike[str], kind: str,
+    def __init__(self, path: str | os.PathLike[str] | LogSource, kind: str,
                  fixed_frame: str | None = None, topics: Sequence[str] | None = None,
                  dimension: int | None = None, *,
                  tf_tolerance_ns: int = 10_000_000,
@@ -171,12 +172,13 @@ class LogIngest:
             raise InvalidInput(f"the maximum TF interpolation gap must be a positive number of "
                                f"nanoseconds, got {max_tf_gap_ns!r}")
         self._max_gap = max_tf_gap_ns
-        self.log: LogSource = open_log(path)
+        self._owns_log = isinstance(path, str | os.PathLike)  # else an open log, not closed here
+        self.log: LogSource = open_log(path) if self._owns_log else path
         try:
             self._setup(kind, fixed_frame, topics, dimension, tf_tolerance_ns, lookahead_ns,
                         cache_ns, max_tilt_rad, max_range)
         except BaseException:
-            self.log.close()
+            self.close()
             raise
 
     def _setup(self, kind: str, fixed_frame: str | None, topics: Sequence[str] | None,
@@ -377,8 +379,9 @@ class LogIngest:
         return self._items()
 
     def close(self) -> None:
-        """Close the log."""
-        self.log.close()
+        """Close the log (unless it was given open: its opener closes it)."""
+        if self._owns_log:
+            self.log.close()
 
     def __enter__(self) -> LogIngest:
         return self
@@ -432,31 +435,37 @@ def log_data_kind(path: str | os.PathLike[str], topics: Sequence[str] | None = N
     'range'
     """
     with open_log(path) as log:
-        chosen = list(topics) if topics else list(log.channels)
-        missing = [t for t in chosen if t not in log.channels]
-        if missing:
-            raise InvalidInput(f"{log.path}: topics {missing} are not in the log; "
-                               f"it has {sorted(log.channels)}")
-        why: dict[str, str] = {}
-        found = {"range": [], "colour": []}
-        for topic in chosen:
-            kind = log.channels[topic].schema_name
-            if kind in (_LASER, _CLOUD):
-                found["range"].append(topic)
-                continue
-            if kind not in (_IMAGE, _COMPRESSED):
-                why[topic] = kind or "no schema"
-                continue
-            if not _has_camera_info(log, topic):
-                why[topic] = f"{kind} without a CameraInfo topic"
-                continue
-            encoding = _first_encoding(log, topic) if kind == _IMAGE else None
-            if encoding in DEPTH_ENCODINGS:
-                found["range"].append(topic)
-            elif kind == _COMPRESSED or encoding in COLOUR_ENCODINGS:
-                found["colour"].append(topic)
-            else:
-                why[topic] = f"Image encoding {encoding!r} is neither depth nor colour"
+        return data_kind(log, topics)
+
+
+def data_kind(log: LogSource, topics: Sequence[str] | None = None) -> str:
+    """:func:`log_data_kind` of a log already open (a run probes its log once)."""
+    path = log.path
+    chosen = list(topics) if topics else list(log.channels)
+    missing = [t for t in chosen if t not in log.channels]
+    if missing:
+        raise InvalidInput(f"{log.path}: topics {missing} are not in the log; "
+                           f"it has {sorted(log.channels)}")
+    why: dict[str, str] = {}
+    found = {"range": [], "colour": []}
+    for topic in chosen:
+        kind = log.channels[topic].schema_name
+        if kind in (_LASER, _CLOUD):
+            found["range"].append(topic)
+            continue
+        if kind not in (_IMAGE, _COMPRESSED):
+            why[topic] = kind or "no schema"
+            continue
+        if not _has_camera_info(log, topic):
+            why[topic] = f"{kind} without a CameraInfo topic"
+            continue
+        encoding = _first_encoding(log, topic) if kind == _IMAGE else None
+        if encoding in DEPTH_ENCODINGS:
+            found["range"].append(topic)
+        elif kind == _COMPRESSED or encoding in COLOUR_ENCODINGS:
+            found["colour"].append(topic)
+        else:
+            why[topic] = f"Image encoding {encoding!r} is neither depth nor colour"
     for kind in ("range", "colour"):
         if found[kind]:
             if topics and found["range"] and found["colour"]:
