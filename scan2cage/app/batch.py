@@ -182,14 +182,15 @@ def process_object(log: str, out_root: str, name: str, settings: dict[str, Any],
 def _crash_row(exc: BaseException, log: str, out_root: str, name: str,
                settings: dict[str, Any], fp: dict[str, str]) -> dict[str, Any]:
     """A failure result for an object whose worker died (nothing of it was written)."""
+    from scan2cage.app.fingerprint import scan2cage_version
     from scan2cage.app.object_report import write_object_report
-    from scan2cage.app.pipeline import RESULT_SCHEMA
+    from scan2cage.app.result import RunError, RunResult
     from scan2cage.output import commit_dir, make_temp_dir, write_error
 
-    doc = {"schema": RESULT_SCHEMA, "object": name, "log": str(log), "status": "failed",
-           "fingerprint": fp, "settings": settings,
-           "error": {"type": type(exc).__name__, "message": f"the worker died: {exc}",
-                     "expected": False}, "warnings": [], "files": []}
+    doc = RunResult(object=name, log=str(log), fingerprint=fp, settings=settings,
+                    scan2cage_version=scan2cage_version(), status="failed",
+                    error=RunError(type(exc).__name__, f"the worker died: {exc}",
+                                   expected=False)).to_json()
     root = Path(out_root)
     objects = root / "objects"
     with _object_lock(root, name):
