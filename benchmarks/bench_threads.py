@@ -35,7 +35,8 @@ import json, sys, time
 sys.path.insert(0, {bench!r})
 from bench_fingers import _config
 from scan2cage.api import cage, family_from_polygons
-from scan2cage.app.simplify_planar import grid_polygons, simplify_bounds
+from scan2cage.geometry.simplify_planar import simplify_bounds
+from scan2cage.perception.grid import grid_polygons
 from scan2cage.perception.cspace_planar import planar_cspace
 from scan2cage.perception.pipeline import compute_bounds
 from pathlib import Path
