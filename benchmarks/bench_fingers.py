@@ -3,9 +3,10 @@
 Targets (the finger-radius issue): with r = 10 mm, ``cage`` on each 2D sample log stays
 under 5 s at φ = 2 and 30 s at φ = 3. For each log the bounds are carved as ``run``
 resolves them (the log's declared assumptions, derived voxel size), dilated into C⁻/C⁺
-with the surface barriers, simplified (τ = min(voxel, r/10)), then caged. The table gives
-the vertex counts before and after simplification (a count, beside the time), the cells,
-and the caging sets for the family — and, at r = 0, what point fingers get.
+with the surface barriers, simplified as ``run`` does (τ = min(voxel, r/10), widened to
+the roadmap budget ``RUN_ROADMAP_VERTICES``), then caged. The table gives
+the vertex counts before and after simplification (a count, beside the time), the cells
+and roadmap vertices, and the caging sets for the family — and, at r = 0, what point fingers get.
 
     python3 benchmarks/bench_fingers.py [--radius 0.01] [--fingers 2 3] [--only NAME ...]
 """
@@ -19,8 +20,9 @@ from pathlib import Path
 
 from scan2cage.api import cage, family_from_polygons
 from scan2cage.app.config import LogFacts, resolve_config, settings_from
+from scan2cage.app.space_planar import simplify_for_roadmap
 from scan2cage.errors import InvalidInput
-from scan2cage.geometry.simplify_planar import simplify_bounds
+from scan2cage.geometry.family import BOX_MARGIN
 from scan2cage.ingest.loader import open_range_log
 from scan2cage.perception.cspace_planar import planar_cspace
 from scan2cage.perception.grid import grid_polygons
@@ -48,9 +50,10 @@ def main() -> None:
     logs = [p for p in sorted(SAMPLE.glob("*.mcap"))
             if not args.only or p.stem in args.only]
     print(f"## r = {args.radius} m: C-space step and caging, per 2D sample log")
-    print("| log | bounds (s) | C-space (s) | elements used / all | C⁻ vertices raw → "
-          "simplified | C⁺ vertices | φ | cells | time (s) | family sets | point-finger sets |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| log | bounds (s) | C-space (s) | elements used / all | φ | τ (mm) | C⁻ vertices "
+          "raw → simplified | C⁺ vertices | cells | roadmap vertices | time (s) | family sets "
+          "| point-finger sets |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for log in logs:
         cfg = _config(log, args.radius)
         if cfg is None:
@@ -61,22 +64,24 @@ def main() -> None:
         inner, outer = grid_polygons(b.inner, b.roi), grid_polygons(b.outer, b.roi)
         cs = planar_cspace(inner, outer, args.radius, b.surface)
         t2 = time.perf_counter()
-        simple = simplify_bounds(cs.inner, cs.outer, cfg.simplify_tolerance)
-        point = simplify_bounds(inner, outer, cfg.assumptions.voxel_size)
-        for phi in args.fingers:
-            if simple.inner.is_empty:
-                sets, cells, spent = 0, 0, 0.0
-            else:
+        for phi in args.fingers:  # simplified as `run` does: widened to the roadmap budget
+            simple = simplify_for_roadmap(cs.inner, cs.outer, cfg.simplify_tolerance, phi,
+                                          "pairwise", BOX_MARGIN).simplified
+            point = simplify_for_roadmap(inner, outer, cfg.assumptions.voxel_size, phi,
+                                         "pairwise", BOX_MARGIN).simplified
+            sets, cells, vertices, spent = 0, 0, 0, 0.0
+            if not simple.inner.is_empty:
                 t3 = time.perf_counter()
                 cm = cage(family_from_polygons(simple.inner, simple.outer), phi)
-                spent, sets, cells = time.perf_counter() - t3, len(cm.caging_sets), \
-                    cm.stats["cells"]
+                spent, sets = time.perf_counter() - t3, len(cm.caging_sets)
+                cells, vertices = cm.stats["cells"], cm.stats["vertices"]
             base = (len(cage(family_from_polygons(point.inner, point.outer), phi).caging_sets)
                     if not point.inner.is_empty else 0)
             print(f"| {log.stem} | {t1 - t0:.2f} | {t2 - t1:.2f} | "
                   f"{cs.stats.get('elements_used', 0)} / {cs.stats.get('elements', 0)} | "
+                  f"{phi} | {1e3 * simple.tolerance_m:.2f} | "
                   f"{simple.inner_vertices[0]} → {simple.inner_vertices[1]} | "
-                  f"{simple.outer_vertices[1]} | {phi} | {cells} | {spent:.2f} | {sets} | "
+                  f"{simple.outer_vertices[1]} | {cells} | {vertices} | {spent:.2f} | {sets} | "
                   f"{base} |")
 
 

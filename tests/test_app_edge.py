@@ -24,7 +24,7 @@ def test_matching_threads_are_the_parameter_not_the_environment(monkeypatch):
 def test_the_edge_share_fills_only_the_pools_left_unset():
     filled = _with_threads(MultiviewOptions(dense=DenseOptions()), 1)
     assert filled.sfm.num_threads == 1 and filled.dense.num_threads == 1
-    chosen = MultiviewOptions(sfm=SfmOptions(num_threads=2))
+    chosen = MultiviewOptions(sfm=SfmOptions(num_threads=2), dense=None)
     assert _with_threads(chosen, 1).sfm.num_threads == 2
     assert _with_threads(chosen, 1).dense is None
     assert _with_threads(chosen, None) is chosen

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import io
 import json
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import shapely
@@ -30,11 +30,15 @@ from scan2cage.app.result import (
     SetsSummary,
 )
 from scan2cage.app.run_context import FINGER_MODEL, RunContext, Stage, check_truth, warn_pruned
+from scan2cage.cage.budget import RUN_ROADMAP_VERTICES, RUN_WIDEN_MAX, RUN_WIDEN_STEP
 from scan2cage.cage.cagemap import CageMap
+from scan2cage.cage.dispersion import make_dispersion
+from scan2cage.cage.roadmap import vertex_count
 from scan2cage.cage.solver import SolverOptions
+from scan2cage.cells.planar import build_planar_complex
 from scan2cage.errors import InvalidInput
 from scan2cage.geometry.planar import check_polygonal, polygon_to_geojson
-from scan2cage.geometry.simplify_planar import simplify_bounds
+from scan2cage.geometry.simplify_planar import PlanarSimplification, simplify_bounds
 from scan2cage.output import cage_json, save_cagemap
 from scan2cage.perception.bounds import Bounds
 from scan2cage.perception.grid import grid_polygons
@@ -98,6 +102,49 @@ def _plot_sets(path, inner, outer, cm: CageMap | None, title: str, box,
         title += f"; the {_PANELS} widest margins shown"
     plot_caging_sets(path, inner, outer, sets[:_PANELS], title=title, bounds=box,
                      finger_radius=finger_radius)
+
+
+class RoadmapFit(NamedTuple):
+    """C⁻/C⁺ simplified, and the roadmap's vertex count at the first and the last tolerance
+    (0 when no widening was allowed)."""
+
+    simplified: PlanarSimplification
+    first_vertices: int
+    vertices: int
+
+
+def simplify_for_roadmap(inner: BaseGeometry, outer: BaseGeometry, tolerance: float,
+                         fingers: int, dispersion: str, margin: float,
+                         widen: bool = True) -> RoadmapFit:
+    """:func:`simplify_bounds` at ``tolerance``, widened (by RUN_WIDEN_STEP, at most
+    RUN_WIDEN_MAX times; only when ``widen``) while the roadmap of ``fingers`` fingers would
+    have more than RUN_ROADMAP_VERTICES vertices: the solver's work follows that count
+    (C(n + φ − 1, φ) for n cells), so φ = 3 on a finely simplified outline runs for minutes.
+    Every tolerance is sound (C⁻ inscribed, C⁺ circumscribed); a wider one loses margin."""
+    symmetric = make_dispersion(dispersion, fingers).symmetric
+    simple = simplify_bounds(inner, outer, tolerance)
+    size = first = _roadmap_vertices(simple, fingers, symmetric, margin) if widen else 0
+    top = tolerance * RUN_WIDEN_MAX * (1 + 1e-9)
+    while widen and size > RUN_ROADMAP_VERTICES and tolerance * RUN_WIDEN_STEP <= top:
+        tolerance *= RUN_WIDEN_STEP
+        simple = simplify_bounds(inner, outer, tolerance)
+        size = _roadmap_vertices(simple, fingers, symmetric, margin)
+    return RoadmapFit(simple, first, size)
+
+
+def _roadmap_vertices(simple: PlanarSimplification, fingers: int, symmetric: bool,
+                      margin: float) -> int:
+    """The roadmap's vertex count for the simplified family (0: C⁻ empty). The cells are
+    built only when a quick estimate (2 triangles per vertex, 8 for the box) could exceed
+    the budget; below it the estimate is returned."""
+    if simple.inner.is_empty:
+        return 0
+    vertices = sum(int(shapely.get_num_coordinates(g)) for g in (simple.inner, simple.outer))
+    estimate = vertex_count(2 * vertices + 8, fingers, symmetric)
+    if estimate <= RUN_ROADMAP_VERTICES:
+        return estimate
+    cells = build_planar_complex(family_from_polygons(simple.inner, simple.outer), margin)
+    return vertex_count(cells.n_cells, fingers, symmetric)
 
 
 class PlanarSpace:
@@ -165,7 +212,7 @@ class PlanarSpace:
 
     def simplify(self) -> None:
         """Simplify C⁻/C⁺ soundly; write family_inner/outer.geojson (the family caged)."""
-        simple = simplify_bounds(*self.cs, self.cfg.simplify_tolerance)
+        simple = self._simplified()
         for note in simple.notes:
             self.run.warn("simplify", note)
         inner, outer = self.inner, self.outer = simple.inner, simple.outer
@@ -178,6 +225,22 @@ class PlanarSpace:
             simplify=simple.to_dict()))
         plotted = outer if not outer.is_empty else self.cs[1]
         self.box = np.asarray(shapely.bounds(plotted)).reshape(2, 2)
+
+    def _simplified(self) -> PlanarSimplification:
+        """C⁻/C⁺ simplified (:func:`simplify_for_roadmap`), a widened tolerance said."""
+        cfg = self.cfg
+        widen = cfg.sources["simplify_tolerance"].startswith("derived")
+        fit = simplify_for_roadmap(*self.cs, cfg.simplify_tolerance, cfg.fingers,
+                                   cfg.dispersion, cfg.margin, widen)
+        first, tolerance = cfg.simplify_tolerance, fit.simplified.tolerance_m
+        if tolerance != first:
+            self.run.warn("simplify", f"simplification tolerance widened from {first:.3g} m "
+                                      f"to {tolerance:.3g} m: at {first:.3g} m the roadmap of "
+                                      f"{cfg.fingers} fingers would have {fit.first_vertices:,} "
+                                      f"vertices, now {fit.vertices:,} (at most "
+                                      f"{RUN_ROADMAP_VERTICES:,} wanted); --simplify-tolerance "
+                                      "sets it")
+        return fit.simplified
 
     def _solve(self, shape: BaseGeometry, outer: BaseGeometry | None = None) -> CageMap:
         cfg = self.cfg
