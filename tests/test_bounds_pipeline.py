@@ -152,6 +152,13 @@ def test_depth_log_end_to_end(tmp_path):
     outer_mesh = read_mesh(out / "outer.ply")
     assert outer_mesh.is_watertight
     assert outer_mesh.volume == pytest.approx(bounds.outer.measure, rel=1e-6)
+    # the files hold the bounds exactly (float64), not rounded to float32 in any direction
+    for name, grid_set in (("inner", bounds.inner), ("outer", bounds.outer)):
+        if name == "inner" and not grid_set.mask.any():  # an empty P⁻ writes no file
+            assert not (out / "inner.ply").exists()
+            continue
+        written = trimesh.load(out / f"{name}.ply", process=False)
+        assert np.array_equal(written.vertices, grid_set.mesh().vertices), name
 
 
 @pytest.fixture(scope="module")

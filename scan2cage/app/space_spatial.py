@@ -5,7 +5,7 @@ the meshes to cage — the bounds (r = 0) or C⁻/C⁺ for spheres of radius r
 (written to cspace/) — ``simplify`` their convex pieces, then the family and
 P⁻ alone (its own inner pieces as an exact shape) are caged, audited against
 the true solid (:mod:`scan2cage.app.audit_spatial`) and drawn. The meshes are
-passed on in memory, as their PLY files hold them. ``cspace``, ``simplify``
+passed on in memory, exactly as their PLY files hold them (float64). ``cspace``, ``simplify``
 and ``cage`` may fail on degenerate bounds; the pipeline then cages a slice.
 """
 
@@ -41,13 +41,6 @@ __all__ = ["SpatialSpace"]
 #: staircase is an artefact of the grid that one voxel of tolerance does not remove (the
 #: torus's C⁻: 6,488 faces at 1 voxel, 3,660 at 1.7), and the parts only steer.
 _STEER_VOXELS = 2.0
-
-
-def _as_written(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """``mesh`` as its PLY file holds it (float32 vertices): the family caged is the one
-    ``scan2cage cage`` builds from the files the run writes."""
-    vertices = np.asarray(mesh.vertices, dtype=np.float32).astype(np.float64)
-    return trimesh.Trimesh(vertices, np.asarray(mesh.faces), process=False)
 
 
 def _truth_solid(attachments: dict[str, bytes]) -> Any:
@@ -95,7 +88,7 @@ class SpatialSpace:
         if r == 0:
             if not bounds.inner.mask.any():
                 raise InvalidInput("P⁻ is empty in 3D")
-            self.meshes = (_as_written(bounds.inner.mesh()), _as_written(bounds.outer.mesh()))
+            self.meshes = (bounds.inner.mesh(), bounds.outer.mesh())
             return
         from scan2cage.perception.cspace_volume import dilate_volume_bounds
         from scan2cage.report.bounds_files import write_bounds
@@ -109,7 +102,7 @@ class SpatialSpace:
         if not cb.inner.mask.any():
             raise InvalidInput(f"C⁻ is empty in 3D for finger radius {r} m")
         self.folder = write_bounds(cb, run.tmp / "cspace")
-        self.meshes = (_as_written(cb.inner.mesh()), _as_written(cb.outer.mesh()))
+        self.meshes = (cb.inner.mesh(), cb.outer.mesh())
 
     def simplify(self) -> None:
         """CoACD pieces of the bounds (r = 0); for r > 0, C⁻ pieces of the C⁻ mesh and C⁺

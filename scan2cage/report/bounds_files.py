@@ -13,7 +13,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import shapely
+import trimesh
 from shapely.geometry import MultiPolygon
 
 from scan2cage.geometry.planar import polygon_to_geojson
@@ -22,7 +24,7 @@ from scan2cage.perception.bounds import Bounds
 from scan2cage.perception.pipeline import bound_shapes
 from scan2cage.report.plot_bounds import plot_bounds
 
-__all__ = ["BOUNDS_FORMAT_VERSION", "surface_geojson", "write_bounds"]
+__all__ = ["BOUNDS_FORMAT_VERSION", "surface_geojson", "write_bounds", "write_ply"]
 
 BOUNDS_FORMAT_VERSION = 1
 
@@ -40,6 +42,37 @@ def surface_geojson(surface: Any) -> dict[str, Any]:
         {"type": "Feature", "properties": {"tolerance": float(w), "units": "m"},
          "geometry": {"type": "LineString", "coordinates": seg.tolist()}}
         for seg, w in zip(surface.vertices, surface.tolerance, strict=True)]}
+
+
+def write_ply(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> None:
+    """Write ``mesh`` as a binary PLY with float64 vertices: the bounds exactly as computed.
+
+    trimesh writes float32 vertices, which rounds a vertex by up to 2⁻²⁴ of its coordinate
+    (6 µm at 100 m from the fixed frame's origin) in any direction, so P⁻ could grow out
+    of the object. Every PLY reader (Open3D, trimesh, MeshLab) reads ``double`` properties.
+
+    >>> import tempfile
+    >>> box = trimesh.creation.box(extents=(1, 1, 1))
+    >>> box.vertices += [100.0 + 1e-9, 0, 0]
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     write_ply(box, f"{d}/b.ply")
+    ...     back = trimesh.load(f"{d}/b.ply", process=False)
+    >>> np.array_equal(back.vertices, box.vertices), np.array_equal(back.faces, box.faces)
+    (True, True)
+    """
+    vertices = np.ascontiguousarray(mesh.vertices, dtype="<f8")
+    faces = np.asarray(mesh.faces)
+    packed = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    packed["n"] = 3
+    packed["i"] = faces
+    header = (f"ply\nformat binary_little_endian 1.0\ncomment scan2cage, metres\n"
+              f"element vertex {len(vertices)}\nproperty double x\nproperty double y\n"
+              f"property double z\nelement face {len(faces)}\n"
+              "property list uchar int vertex_indices\nend_header\n")
+    with open(path, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(vertices.tobytes())
+        fh.write(packed.tobytes())
 
 
 def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str], *,
@@ -69,7 +102,7 @@ def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str], *,
                 if len(mesh.faces) == 0:  # no file: a PLY of 0 vertices is one many readers
                     files[name] = None    # (Open3D) refuse; bounds.json says it is empty
                     continue
-                mesh.export(tmp / f"{name}.ply", file_type="ply")
+                write_ply(mesh, tmp / f"{name}.ply")
                 files[name] = f"{name}.ply"
             measures = {"inner_volume_m3": float(abs(inner.volume)) if len(inner.faces) else 0.0,
                         "outer_volume_m3": float(abs(outer.volume)) if len(outer.faces) else 0.0}
