@@ -631,14 +631,14 @@ def _run_run(args: argparse.Namespace) -> int:
         print(f"  warning ({w.stage}): {w.message}", file=sys.stderr)
     audit = result.audit
     if audit is not None:
-        from scan2cage.app.verdict import audit_verdict
+        from scan2cage.report.verdict import audit_verdict
 
         print(f"soundness audit: {audit_verdict(audit.to_dict())} "
               f"({audit.formations_checked} formations checked, "
               f"{audit.true_sets_found} of {audit.true_sets} true caging sets found)")
     print(f"report: {args.output / 'report.html'}")
     if result.status == "audit_failed":
-        from scan2cage.app.audit import failure_summary
+        from scan2cage.report.verdict import failure_summary
 
         print(f"scan2cage run: {failure_summary(audit.to_dict())} (see the report)",
               file=sys.stderr)
@@ -701,8 +701,8 @@ def _add_report(sub) -> None:
 
 
 def _run_report(args: argparse.Namespace) -> int:
-    from scan2cage.app.dataset_report import write_dataset_report
     from scan2cage.output import is_output_of
+    from scan2cage.report.dataset_report import write_dataset_report
 
     if not (args.output / "objects").is_dir():
         if (args.output / "result.json").is_file() and is_output_of(args.output, "run"):

@@ -11,7 +11,8 @@ import shapely
 from shapely.geometry import box
 
 from scan2cage.api import cage, family_from_polygons
-from scan2cage.app.audit import audit_planar, failure_summary
+from scan2cage.app.audit import audit_planar
+from scan2cage.report.verdict import failure_summary
 
 TRUTH = shapely.union_all([box(0, 0, 1, 1), box(2, 0, 3, 1), box(0.9, 0.4, 2.1, 0.6)])
 

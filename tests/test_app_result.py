@@ -19,11 +19,11 @@ import pytest
 from app_helpers import write_dumbbell_log, write_tf_only_log
 
 from scan2cage.app.config import settings_from
-from scan2cage.app.dataset_report import summary_row
 from scan2cage.app.pipeline import STAGES, run_object
 from scan2cage.app.result import CagingSpaceRecord, FingerRadiusRecord, RunResult, SetsSummary
 from scan2cage.cli import main
 from scan2cage.output import load_cagemap
+from scan2cage.report.dataset_report import summary_row
 
 REPO = Path(__file__).resolve().parents[1]
 REPORTS = REPO / "reports" / "objects"

@@ -34,9 +34,9 @@ from synthetic_helpers import read_log
 from scan2cage.api import cage, family_from_polygons
 from scan2cage.app.batch import run_batch
 from scan2cage.app.config import _PLANAR_CELL_PER_RHO, settings_from
-from scan2cage.app.htmlpage import fmt
 from scan2cage.cli import main
 from scan2cage.output import load_cagemap
+from scan2cage.report.htmlpage import fmt
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -45,8 +45,7 @@ from scan2cage.geometry.cspace import dilate_inner, dilate_outer
 from scan2cage.geometry.planar import fill_holes
 from scan2cage.geometry.simplify_planar import shrink
 
-__all__ = ["AuditResult", "audit_planar", "claim_holds", "claimed_formations",
-           "failure_summary"]
+__all__ = ["AuditResult", "audit_planar", "claim_holds", "claimed_formations"]
 
 #: Relative slack on d* comparisons, on top of both maps' decision tolerances: both
 #: values are certified lower bounds from QPs stopped at a relative gap of 1e-10.
@@ -202,17 +201,3 @@ def claim_holds(q, claimed: float, family_map: CageMap, true_map: CageMap) -> bo
     slack = family_map.tolerance + true_map.tolerance + _REL_SLACK * abs(claimed)
     return bool(q.caging and q.max_dispersion is not None
                 and q.max_dispersion >= claimed - slack)
-
-
-def failure_summary(audit: dict[str, Any]) -> str:
-    """One line on why an audit (``AuditResult.to_dict()``) failed, for tables and stderr."""
-    text = f"SOUNDNESS AUDIT FAILED: {len(audit['failures'])} broken caging claim(s)"
-    for name, c in audit["containment"].items():
-        worst = max(c["inner_outside_truth"], c["truth_outside_outer"])
-        if worst > audit["bounds_tolerance"] or c.get("inner_samples_outside_truth") or \
-                c.get("truth_samples_outside_outer"):
-            units = audit.get("units", "m²")
-            text += (f"; {name} bounds miss the truth: P⁻ {c['inner_outside_truth']:.2g} "
-                     f"{units} outside it, {c['truth_outside_outer']:.2g} {units} of it outside "
-                     f"P⁺ (allowed {audit['bounds_tolerance']:.2g})")
-    return text

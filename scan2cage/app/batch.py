@@ -140,7 +140,7 @@ def _up_to_date(result_json: Path, fp: dict[str, str]) -> bool:
 
 
 def _row(doc: dict[str, Any], name: str, state: str) -> dict[str, Any]:
-    from scan2cage.app.dataset_report import summary_row
+    from scan2cage.report.dataset_report import summary_row
 
     return {**summary_row(doc, f"objects/{name}/report.html"), "state": state}
 
@@ -186,9 +186,9 @@ def _crash_row(exc: BaseException, log: str, out_root: str, name: str,
                settings: dict[str, Any], fp: dict[str, str]) -> dict[str, Any]:
     """A failure result for an object whose worker died (nothing of it was written)."""
     from scan2cage.app.fingerprint import scan2cage_version
-    from scan2cage.app.object_report import write_object_report
     from scan2cage.app.result import RunError, RunResult
     from scan2cage.output import commit_dir, make_temp_dir, write_error
+    from scan2cage.report.object_report import write_object_report
 
     doc = RunResult(object=name, log=str(log), fingerprint=fp, settings=settings,
                     scan2cage_version=scan2cage_version(), status="failed",
@@ -308,7 +308,7 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
               "ok": sum(r["status"] == "ok" for r in ordered),
               "failed": sum(r["status"] == "failed" for r in ordered),
               "audit_failed": sum(r["status"] == "audit_failed" for r in ordered)}
-    from scan2cage.app.dataset_report import write_dataset_report
+    from scan2cage.report.dataset_report import write_dataset_report
 
     index = write_dataset_report(out)
     return BatchSummary(ordered, index, time.perf_counter() - t0, counts)

@@ -145,7 +145,7 @@ def run_object(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
     Errors become a failure result (``status`` = ``failed``) with the error's type and
     message; KeyboardInterrupt leaves the previous ``out_dir`` untouched.
     """
-    from scan2cage.app.object_report import write_object_report
+    from scan2cage.report.object_report import write_object_report
 
     log_path, out = Path(log_path), Path(out_dir)
     t0 = time.perf_counter()

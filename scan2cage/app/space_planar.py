@@ -20,7 +20,7 @@ from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from scan2cage.api import cage, family_from_polygons
-from scan2cage.app.audit import audit_planar, failure_summary
+from scan2cage.app.audit import audit_planar
 from scan2cage.app.config import LogFacts, RunConfig
 from scan2cage.app.result import (
     CageRecord,
@@ -42,6 +42,7 @@ from scan2cage.geometry.simplify_planar import PlanarSimplification, simplify_bo
 from scan2cage.output import cage_json, save_cagemap
 from scan2cage.perception.bounds import Bounds
 from scan2cage.perception.grid import grid_polygons
+from scan2cage.report.verdict import failure_summary
 
 __all__ = ["PlanarSpace"]
 

@@ -18,7 +18,6 @@ import numpy as np
 import trimesh
 
 from scan2cage.api import _naming, cage
-from scan2cage.app.audit import failure_summary
 from scan2cage.app.config import LogFacts, RunConfig
 from scan2cage.app.result import (
     CageRecord,
@@ -34,6 +33,7 @@ from scan2cage.errors import InvalidInput
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.output import save_cagemap
 from scan2cage.perception.bounds import Bounds
+from scan2cage.report.verdict import failure_summary
 
 __all__ = ["SpatialSpace"]
 

@@ -17,8 +17,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from scan2cage.app.htmlpage import Raw, esc, fmt, page, table
-from scan2cage.app.verdict import audit_verdict
+from scan2cage.report.htmlpage import Raw, esc, fmt, page, table
+from scan2cage.report.verdict import audit_verdict, failure_summary
 
 __all__ = ["COLUMNS", "SUMMARY_SCHEMA", "load_rows", "result_problem", "summary_row",
            "write_dataset_report"]
@@ -70,7 +70,6 @@ def summary_row(doc: dict[str, Any], link: str) -> dict[str, Any]:
     err = doc.get("error") or {}
     note = f"{err['type']}: {err['message']}" if err else ""
     if audit and not audit["passed"]:
-        from scan2cage.app.audit import failure_summary  # heavy: only when one failed
 
         note = failure_summary(audit)
     return {

@@ -10,9 +10,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from scan2cage.app.htmlpage import Raw, esc, fmt, page, table
-from scan2cage.app.verdict import VERDICT_MEANINGS, audit_verdict
 from scan2cage.perception.assumptions import MEANINGS
+from scan2cage.report.htmlpage import Raw, esc, fmt, page, table
+from scan2cage.report.verdict import VERDICT_MEANINGS, audit_verdict
 
 __all__ = ["write_object_report"]
 

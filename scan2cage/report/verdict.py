@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["VERDICT_MEANINGS", "audit_verdict"]
+__all__ = ["VERDICT_MEANINGS", "audit_verdict", "failure_summary"]
 
 #: What each verdict means, for the pages that print it.
 VERDICT_MEANINGS = {
@@ -29,3 +29,17 @@ def audit_verdict(audit: dict[str, Any]) -> str:
     if not audit["passed"]:
         return "FAIL"
     return "pass" if audit.get("formations_checked", 0) > 0 else "no claim"
+
+
+def failure_summary(audit: dict[str, Any]) -> str:
+    """One line on why an audit (``AuditResult.to_dict()``) failed, for tables and stderr."""
+    text = f"SOUNDNESS AUDIT FAILED: {len(audit['failures'])} broken caging claim(s)"
+    for name, c in audit["containment"].items():
+        worst = max(c["inner_outside_truth"], c["truth_outside_outer"])
+        if worst > audit["bounds_tolerance"] or c.get("inner_samples_outside_truth") or \
+                c.get("truth_samples_outside_outer"):
+            units = audit.get("units", "m²")
+            text += (f"; {name} bounds miss the truth: P⁻ {c['inner_outside_truth']:.2g} "
+                     f"{units} outside it, {c['truth_outside_outer']:.2g} {units} of it outside "
+                     f"P⁺ (allowed {audit['bounds_tolerance']:.2g})")
+    return text
