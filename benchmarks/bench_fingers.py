@@ -6,7 +6,8 @@ resolves them (the log's declared assumptions, derived voxel size), dilated into
 with the surface barriers, simplified as ``run`` does (τ = min(voxel, r/10), widened to
 the roadmap budget ``RUN_ROADMAP_VERTICES``), then caged. The table gives
 the vertex counts before and after simplification (a count, beside the time), the cells
-and roadmap vertices, and the caging sets for the family — and, at r = 0, what point fingers get.
+and roadmap vertices, and the caging sets for the family — and, at r = 0 and φ = 2, what
+point fingers get.
 
     python3 benchmarks/bench_fingers.py [--radius 0.01] [--fingers 2 3] [--only NAME ...]
 """
@@ -68,15 +69,17 @@ def main() -> None:
             simple = simplify_for_roadmap(cs.inner, cs.outer, cfg.simplify_tolerance, phi,
                                           "pairwise", BOX_MARGIN).simplified
             point = simplify_for_roadmap(inner, outer, cfg.assumptions.voxel_size, phi,
-                                         "pairwise", BOX_MARGIN).simplified
+                                         "pairwise", BOX_MARGIN, widen=False).simplified
             sets, cells, vertices, spent = 0, 0, 0, 0.0
             if not simple.inner.is_empty:
                 t3 = time.perf_counter()
                 cm = cage(family_from_polygons(simple.inner, simple.outer), phi)
                 spent, sets = time.perf_counter() - t3, len(cm.caging_sets)
                 cells, vertices = cm.stats["cells"], cm.stats["vertices"]
-            base = (len(cage(family_from_polygons(point.inner, point.outer), phi).caging_sets)
-                    if not point.inner.is_empty else 0)
+            base = "—"  # point fingers: only for φ = 2 (at φ = 3 their fine family is slow)
+            if phi == 2:
+                base = (len(cage(family_from_polygons(point.inner, point.outer), phi)
+                            .caging_sets) if not point.inner.is_empty else 0)
             print(f"| {log.stem} | {t1 - t0:.2f} | {t2 - t1:.2f} | "
                   f"{cs.stats.get('elements_used', 0)} / {cs.stats.get('elements', 0)} | "
                   f"{phi} | {1e3 * simple.tolerance_m:.2f} | "
