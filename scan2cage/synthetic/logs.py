@@ -208,8 +208,10 @@ def _write(path: str | os.PathLike[str], *, dimension: int, roi: tuple[float, ..
            truth: tuple[str, str, bytes], generation: dict[str, Any],
            statics: list[tuple[str, str, np.ndarray]], mount: np.ndarray,
            poses: list[np.ndarray], pose_noise: PoseNoise, seed: int,
-           frame: Callable[[_TopicRecorder, int, int], None]) -> LogSummary:
-    """Write statics, per-frame TF and sensor messages, metadata and attachments."""
+           frame: Callable[[_TopicRecorder, int, int], None],
+           scene_metadata: bool = True) -> LogSummary:
+    """Write statics, per-frame TF and sensor messages, metadata and attachments (the
+    ``scan2cage.scene`` ROI only with ``scene_metadata``)."""
     rng_pose = np.random.default_rng([seed, 2])
     inverse_mount = np.linalg.inv(mount)
     topics: dict[str, None] = {"/tf_static": None, "/tf": None}
@@ -226,8 +228,10 @@ def _write(path: str | os.PathLike[str], *, dimension: int, roi: tuple[float, ..
             log.write("/tf", "tf2_msgs/msg/TFMessage",
                       messages.tf_message(stamp, [("world", "base_link", logged)]), stamp)
             frame(_TopicRecorder(log, topics), index, stamp)
-        log.add_metadata("scan2cage.scene", {"fixed_frame": "world", "roi": _roi_text(roi),
-                                             "dimension": str(dimension)})
+        if scene_metadata:
+            log.add_metadata("scan2cage.scene", {"fixed_frame": "world",
+                                                 "roi": _roi_text(roi),
+                                                 "dimension": str(dimension)})
         log.add_metadata("scan2cage.generation", flatten_record(generation))
         log.add_attachment(*truth)
         log.add_attachment("generation.json", "application/json",
@@ -301,13 +305,21 @@ def write_planar_log(path: str | os.PathLike[str], obj: Object2D, poses: Sequenc
                   poses=poses, pose_noise=pose_noise, seed=seed, frame=frame)
 
 
-def _tabletop_scene(obj: Object3D,
-                    stand: Tabletop) -> tuple[trimesh.Trimesh, list[trimesh.Trimesh]]:
-    """The placed object (float32 vertices: what is cast is what is attached) and all meshes."""
-    truth = obj.placed(stand.x, stand.y, stand.z, stand.yaw)
-    truth = trimesh.Trimesh(np.asarray(truth.vertices, dtype=np.float32).astype(np.float64),
-                            truth.faces, process=False)
-    meshes = [truth]
+def _placed(obj: Object3D, stand: Tabletop) -> trimesh.Trimesh:
+    """``obj`` placed at ``stand`` with float32 vertices (what is cast is what is attached)."""
+    mesh = obj.placed(stand.x, stand.y, stand.z, stand.yaw)
+    return trimesh.Trimesh(np.asarray(mesh.vertices, dtype=np.float32).astype(np.float64),
+                           mesh.faces, process=False)
+
+
+def _tabletop_scene(obj: Object3D, stand: Tabletop,
+                    others: Sequence[tuple[Object3D, Tabletop]] = (),
+                    ) -> tuple[trimesh.Trimesh, list[trimesh.Trimesh]]:
+    """The ground truth (the placed object, and the ``others`` beside it: their union) and
+    every mesh of the scene (the table of ``stand`` too)."""
+    placed = [_placed(obj, stand), *(_placed(o, s) for o, s in others)]
+    truth = placed[0] if len(placed) == 1 else trimesh.util.concatenate(placed)
+    meshes = list(placed)
     if stand.table:
         table = trimesh.creation.box((stand.table_size_m, stand.table_size_m,
                                       stand.table_thickness_m))
@@ -340,13 +352,20 @@ def write_depth_log(path: str | os.PathLike[str], obj: Object3D, poses: Sequence
                     stand: Tabletop = Tabletop(), camera: PinholeCamera = CAMERA,
                     encoding: str = "32FC1", noise: RangeNoise = RANGE_NOISE,
                     pose_noise: PoseNoise = NO_POSE_NOISE, seed: int = 0,
-                    roi_margin_m: float = 0.03, views: str = "custom") -> LogSummary:
-    """A depth-camera log (Image 32FC1 / 16UC1 + CameraInfo), one frame per ``camera_link`` pose."""
+                    roi_margin_m: float = 0.03, views: str = "custom",
+                    others: Sequence[tuple[Object3D, Tabletop]] = (),
+                    scene_metadata: bool = True) -> LogSummary:
+    """A depth-camera log (Image 32FC1 / 16UC1 + CameraInfo), one frame per ``camera_link`` pose.
+
+    ``others``: more objects standing on the table of ``stand`` (their ``Tabletop.table``
+    is not used); the ground truth is then the union of all. ``scene_metadata`` False
+    writes no ``scan2cage.scene`` ROI: a tabletop scene as a robot records it.
+    """
     if encoding not in messages.DEPTH_ENCODINGS:
         raise InvalidInput(f"depth encoding {encoding!r}: expected one of "
                            f"{messages.DEPTH_ENCODINGS}")
     poses = _check_poses(poses, planar=False)
-    truth, meshes = _tabletop_scene(obj, stand)
+    truth, meshes = _tabletop_scene(obj, stand, others)
     scene = RayScene(meshes)
     rng = np.random.default_rng([seed, 1])
     quantisation = 0.0005 / camera.max_off_axis_cos() if encoding == "16UC1" else 0.0
@@ -359,6 +378,14 @@ def write_depth_log(path: str | os.PathLike[str], obj: Object3D, poses: Sequence
                            sensor)
     generation |= {"range_noise": dataclasses.asdict(noise), "range_error_bound_m": error,
                    "depth_quantisation_range_m": quantisation, "no_return": _NO_RETURN}
+    if others:  # the declared assumptions hold for every object of the scene
+        generation["other_objects"] = [{"object": _object_record(o),
+                                        "placement": dataclasses.asdict(s)} for o, s in others]
+        every = [obj, *(o for o, _ in others)]
+        generation["assumptions"] |= {
+            "min_feature_radius_m": min(o.min_feature_radius_m for o in every),
+            "min_wall_thickness_m": min(o.thickness_assumption_m for o in every),
+            "surface_tolerance_m": max(o.surface_tolerance_m for o in every)}
     z_axis = camera.directions()[..., 2]
 
     def frame(log: _TopicRecorder, index: int, stamp: int) -> None:
@@ -372,7 +399,7 @@ def write_depth_log(path: str | os.PathLike[str], obj: Object3D, poses: Sequence
     return _write(path, dimension=3, roi=_roi(truth.bounds[0], truth.bounds[1], roi_margin_m),
                   truth=_truth_ply(truth), generation=generation,
                   statics=_camera_statics(optical), mount=_CAMERA_MOUNT, poses=poses,
-                  pose_noise=pose_noise, seed=seed, frame=frame)
+                  pose_noise=pose_noise, seed=seed, frame=frame, scene_metadata=scene_metadata)
 
 
 def write_lidar3d_log(path: str | os.PathLike[str], obj: Object3D, poses: Sequence[np.ndarray], *,
