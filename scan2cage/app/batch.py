@@ -7,7 +7,12 @@ and unfinished ones absent. A worker holds an exclusive lock
 (``OUT/.locks/<name>.lock``, ``flock``) while it computes an object, and
 checks again under the lock whether the result is up to date — so two
 workers, even of two batches started at once, never compute or write the
-same object. A result is up to date when its fingerprint (input bytes,
+same object. A 3D range log that records no region of interest (and is given
+no ``--roi`` or ``--object``) whose scene holds K > 1 objects on its support
+plane is K objects, ``<log>__object1`` … ``<log>__objectK`` (largest first, the
+numbering of ``run --object K``), each with its object number in its settings;
+the count is kept in ``OUT/.scenes/`` by the log's fingerprint, so a rerun
+does not search the scene again. A result is up to date when its fingerprint (input bytes,
 settings, scan2cage version) matches and it did not fail. A failing log
 becomes a failure row; a worker that dies becomes one too. Local workers
 run their libraries single-threaded (parallelism is across objects); the
@@ -40,8 +45,8 @@ from scan2cage.ingest.source import ROSBAG_SUFFIXES
 from scan2cage.kernel_cache import quiet_numba_threading
 from scan2cage.output import prepare_output_root, temp_prefix
 
-__all__ = ["BatchSummary", "expected_seconds", "find_logs", "print_summary", "process_object",
-           "run_batch"]
+__all__ = ["BatchSummary", "batch_objects", "expected_seconds", "find_logs", "print_summary",
+           "process_object", "run_batch", "scene_object_count"]
 
 _KEEP = ("ok", "audit_failed")  # stored statuses that count as done
 #: Rough seconds per megabyte of log by its costliest data type, measured on the sample set
@@ -61,7 +66,8 @@ _THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
 
 @dataclass(frozen=True)
 class BatchSummary:
-    """One row per log (see ``dataset_report.summary_row``) plus how each was obtained."""
+    """One row per object (see ``dataset_report.summary_row``) plus how each was obtained;
+    ``counts`` also holds how many logs they came from."""
 
     rows: list[dict[str, Any]]
     index: Path
@@ -99,6 +105,82 @@ def find_logs(root: str | Path) -> list[tuple[str, Path]]:
         if n in clashes:
             n += "-" + hashlib.sha256(str(p.relative_to(root)).encode()).hexdigest()[:8]
         out.append((n, p))
+    return out
+
+
+def scene_object_count(log: Path, settings: dict[str, Any]) -> int:
+    """How many objects a batch makes of ``log``: the objects on the support plane of a 3D
+    range log that records no ROI, when the settings give no ROI and choose no object;
+    else 1.
+
+    The search is the bounds' own (``scene_objects_of`` with the run's frame, topics, reach
+    and TF gap), so object k here is object k of ``run --object k``. A log whose probe or
+    search fails counts 1: its run reports why.
+    """
+    if any(settings.get(k, {}).get("value") is not None for k in ("roi", "scene_object")):
+        return 1
+    from scan2cage.app.config import resolve_config
+    from scan2cage.app.probe import probe_log
+    from scan2cage.perception.pipeline import scene_objects_of
+
+    try:
+        facts, _ = probe_log(log, settings)
+        if facts.dimension != 3 or facts.kind != "range" or facts.scene_roi is not None:
+            return 1
+        cfg = resolve_config(settings, facts)
+        gap = None if cfg.max_tf_gap is None else round(cfg.max_tf_gap * 1e9)
+        scene = scene_objects_of(log, cfg.fixed_frame, cfg.topics, cfg.max_range, gap)
+    except Exception:  # bad settings, a damaged log, no plane: the log's own run says so
+        return 1
+    return len(scene.objects)
+
+
+def _stored_count(out_root: Path, name: str, log: Path, settings: dict[str, Any],
+                  fp: dict[str, str]) -> int:
+    """``scene_object_count``, kept in ``OUT/.scenes/<name>.json`` by the log's
+    fingerprint (a scene search reads the whole log)."""
+    cache = out_root / ".scenes" / f"{name}.json"
+    try:
+        stored = json.loads(cache.read_text())
+        if stored["digest"] == fp["digest"]:
+            return int(stored["objects"])
+    except (OSError, ValueError, TypeError, KeyError):
+        pass
+    count = scene_object_count(log, settings)
+    try:  # only a cache: a write that fails costs one more search next time
+        cache.parent.mkdir(exist_ok=True)
+        tmp = cache.with_name(f".{name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"digest": fp["digest"], "objects": count}) + "\n")
+        os.replace(tmp, cache)
+    except OSError:
+        pass
+    return count
+
+
+def batch_objects(logs: list[tuple[str, Path]], settings: dict[str, Any],
+                  fps: dict[str, dict[str, str]], out_root: Path,
+                  ) -> dict[str, tuple[Path, dict[str, Any], dict[str, str]]]:
+    """Every object a batch computes, by name: (log, settings, fingerprint).
+
+    One per log, except a log whose scene holds K > 1 objects (``scene_object_count``):
+    ``<name>__object1`` … ``<name>__objectK``, each with ``scene_object`` = k in its
+    settings and so in its fingerprint. ``fps``: each log's fingerprint. A name another
+    log already has gets a hash suffix, as in ``find_logs``.
+    """
+    taken = {name for name, _ in logs}
+    out: dict[str, tuple[Path, dict[str, Any], dict[str, str]]] = {}
+    for name, path in logs:
+        count = _stored_count(out_root, name, path, settings, fps[name])
+        if count <= 1:
+            out[name] = (path, settings, fps[name])
+            continue
+        for k in range(1, count + 1):
+            chosen = {**settings, "scene_object": {
+                "value": k, "source": f"batch (object {k} of the {count} on the support plane)"}}
+            key = f"{name}__object{k}"
+            if key in taken:
+                key += "-" + hashlib.sha256(f"{path}#{k}".encode()).hexdigest()[:8]
+            out[key] = (path, chosen, fingerprint(path, chosen, fps[name]["input_sha256"]))
     return out
 
 
@@ -280,16 +362,18 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
     (out / "objects").mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict[str, Any]] = {}
     todo = []
-    fps = {name: fingerprint(path, settings) for name, path in logs}
-    for name, path in logs:
-        if _up_to_date(out / "objects" / name / "result.json", fps[name]):
+    items = batch_objects(logs, settings, {name: fingerprint(path, settings)
+                                           for name, path in logs}, out)
+    for name, (path, _, fp) in items.items():
+        if _up_to_date(out / "objects" / name / "result.json", fp):
             rows[name] = _stored_row(out, name, "up to date")
         else:
             todo.append((name, path))
     todo.sort(key=lambda item: -expected_seconds(item[1], out / "objects" / item[0]
                                                  / "result.json"))
     bar = _Progress(len(todo), progress, lines)
-    args = {name: (str(path), str(out), name, settings, fps[name]) for name, path in todo}
+    args = {name: (str(path), str(out), name, items[name][1], items[name][2])
+            for name, path in todo}
     try:
         if dask_scheduler:
             _dask(args, dask_scheduler, rows, bar)
@@ -301,8 +385,8 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
             _run_pool(args, jobs, rows, bar, out / "objects")
     finally:
         bar.close()
-    ordered = [rows[name] for name, _ in logs]
-    counts = {"objects": len(ordered),
+    ordered = [rows[name] for name in items]
+    counts = {"logs": len(logs), "objects": len(ordered),
               "computed": sum(r["state"] == "computed" for r in ordered),
               "up_to_date": sum(r["state"] == "up to date" for r in ordered),
               "ok": sum(r["status"] == "ok" for r in ordered),
@@ -415,7 +499,9 @@ def print_summary(summary: BatchSummary, stream: Any = None) -> None:
     (on ``stream``, default the standard output at the time of the call)."""
     stream = stream or sys.stdout
     c = summary.counts
-    print(f"{c['objects']} logs: {c['computed']} computed, {c['up_to_date']} up to date; "
+    logs = c.get("logs", c["objects"])
+    what = f"{logs} logs" if logs == c["objects"] else f"{logs} logs, {c['objects']} objects"
+    print(f"{what}: {c['computed']} computed, {c['up_to_date']} up to date; "
           f"{c['ok']} ok, {c['failed']} failed, {c['audit_failed']} failed the soundness audit "
           f"({summary.wall_s:.1f} s)", file=stream)
     for r in summary.rows:

@@ -178,11 +178,13 @@ def settings_from(flags: dict[str, Any], file: dict[str, Any] | None = None) -> 
 
 @dataclass(frozen=True)
 class LogFacts:
-    """What a log declares about itself: dimension, kind of data, a synthetic log's generation."""
+    """What a log declares about itself: dimension, kind of data, a synthetic log's
+    generation, the region of interest its ``scan2cage.scene`` metadata records."""
 
     dimension: int
     kind: str  # "range" or "colour"
     generation: dict[str, Any] | None = None
+    scene_roi: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)

@@ -38,15 +38,18 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-def fingerprint(log_path: str | os.PathLike[str], settings: dict[str, Any]) -> dict[str, str]:
+def fingerprint(log_path: str | os.PathLike[str], settings: dict[str, Any],
+                input_sha256: str | None = None) -> dict[str, str]:
     """What a result depends on: the log's bytes, the user's settings, the scan2cage version.
 
     Values only: a setting moved from a flag to the config file is the same setting.
+    ``input_sha256``: the log's hash when the caller has taken it (a batch's objects of
+    one log share it).
     """
     values = {k: (v["value"] if k != "assumptions" else {a: r["value"] for a, r in v.items()})
               for k, v in settings.items()}
     params = json.dumps(values, sort_keys=True, default=str)
-    fp = {"input_sha256": file_sha256(log_path),
+    fp = {"input_sha256": input_sha256 or file_sha256(log_path),
           "settings_sha256": hashlib.sha256(params.encode()).hexdigest(),
           "scan2cage_version": scan2cage_version()}
     fp["digest"] = hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()

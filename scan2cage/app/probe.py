@@ -19,7 +19,8 @@ __all__ = ["probe_log"]
 
 
 def probe_log(log_path: Path, settings: dict[str, Any]) -> tuple[LogFacts, dict[str, bytes]]:
-    """The log's dimension, kind, generation record and ground-truth attachments.
+    """The log's dimension, kind, generation record, recorded ROI and ground-truth
+    attachments.
 
     ``settings`` (``config.settings_from``) may name the topics and the fixed frame to read.
     """
@@ -33,6 +34,7 @@ def probe_log(log_path: Path, settings: dict[str, Any]) -> tuple[LogFacts, dict[
         report = LogIngest(log, kind, frame, topics).report
         attachments = dict(report.ground_truth)
         dimension = report.dimension
+        roi = report.scene.roi if report.scene is not None else None
     generation = None
     if "generation.json" in attachments:
         try:
@@ -40,4 +42,4 @@ def probe_log(log_path: Path, settings: dict[str, Any]) -> tuple[LogFacts, dict[
         except ValueError as exc:
             raise InvalidInput(f"{log_path}: attachment generation.json is not JSON ({exc})") \
                 from exc
-    return LogFacts(dimension or 3, kind, generation), attachments
+    return LogFacts(dimension or 3, kind, generation, roi), attachments

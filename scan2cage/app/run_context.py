@@ -11,10 +11,13 @@ times each, shows progress, collects the warnings and the typed result.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
+
+import numpy as np
+import trimesh
 
 from scan2cage.app.config import LogFacts, RunConfig
 from scan2cage.app.progress import StageProgress
@@ -23,7 +26,7 @@ from scan2cage.cage.cagemap import CageMap
 from scan2cage.perception.bounds import Bounds
 
 __all__ = ["FINGER_MODEL", "STAGES", "CagingSpace", "RunContext", "Stage", "check_truth",
-           "run_stages", "space_stages", "warn_pruned"]
+           "run_stages", "space_stages", "truth_in_roi", "warn_pruned"]
 
 STAGES = ("ingest", "bounds", "slice", "cspace", "simplify", "cage", "cage_inner", "audit",
           "figures", "report")
@@ -117,6 +120,22 @@ def warn_pruned(cm: CageMap, run: RunContext) -> None:
         run.warn("cage", f"{pruned} of {cm.stats.get('vertices_total', '?')} roadmap vertices "
                          f"pruned by the dispersion ceiling (their formations are reported as "
                          f"'≥ ceiling', not solved)")
+
+
+def truth_in_roi(mesh: trimesh.Trimesh, roi: Sequence[float]) -> trimesh.Trimesh:
+    """The bodies of a 3D ground truth whose box meets the 3D ``roi``.
+
+    A scene of separate objects has their union as its truth, and each object is bounded
+    in its own ROI (``batch``, ``--object K``): its audit is against its own body. A body
+    the ROI only cuts is kept whole, so a ROI that misses part of its object still fails
+    the audit.
+    """
+    bodies = mesh.split(only_watertight=False)
+    lo, hi = np.asarray(roi[:3], dtype=float), np.asarray(roi[3:], dtype=float)
+    kept = [b for b in bodies if np.all(b.bounds[0] <= hi) and np.all(b.bounds[1] >= lo)]
+    if not kept or len(kept) == len(bodies):
+        return mesh
+    return trimesh.util.concatenate(kept)
 
 
 def check_truth(load: Callable[[], Any], facts: LogFacts, cfg: RunConfig,

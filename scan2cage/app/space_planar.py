@@ -29,7 +29,14 @@ from scan2cage.app.result import (
     FingerRadiusRecord,
     SetsSummary,
 )
-from scan2cage.app.run_context import FINGER_MODEL, RunContext, Stage, check_truth, warn_pruned
+from scan2cage.app.run_context import (
+    FINGER_MODEL,
+    RunContext,
+    Stage,
+    check_truth,
+    truth_in_roi,
+    warn_pruned,
+)
 from scan2cage.cage.budget import RUN_ROADMAP_VERTICES, RUN_WIDEN_MAX, RUN_WIDEN_STEP
 from scan2cage.cage.cagemap import CageMap
 from scan2cage.cage.dispersion import make_dispersion
@@ -60,8 +67,10 @@ def _geojson_writer(geom: BaseGeometry, name: str) -> dict[str, Any]:
     return doc
 
 
-def _truth_polygon(attachments: dict[str, bytes], z: float | None) -> BaseGeometry | None:
-    """The true shape in the plane: the 2D ground truth, or the 3D one's section at z."""
+def _truth_polygon(attachments: dict[str, bytes], z: float | None,
+                   roi: tuple[float, ...]) -> BaseGeometry | None:
+    """The true shape in the plane: the 2D ground truth, or the section at z of the 3D
+    one's bodies that meet the (3D) ``roi`` (``truth_in_roi``)."""
     if z is None and "ground_truth.geojson" in attachments:
         obj = json.loads(attachments["ground_truth.geojson"])
         geom = obj.get("geometry", obj) if obj.get("type") == "Feature" else obj
@@ -69,7 +78,8 @@ def _truth_polygon(attachments: dict[str, bytes], z: float | None) -> BaseGeomet
     if z is not None and "ground_truth.ply" in attachments:
         import trimesh
 
-        mesh = trimesh.load(io.BytesIO(attachments["ground_truth.ply"]), file_type="ply")
+        mesh = truth_in_roi(trimesh.load(io.BytesIO(attachments["ground_truth.ply"]),
+                                         file_type="ply"), roi)
         section = mesh.section(plane_origin=[0.0, 0.0, z], plane_normal=[0.0, 0.0, 1.0])
         if section is None:
             return None
@@ -271,7 +281,8 @@ class PlanarSpace:
 
     def audit(self) -> None:
         """Audit the claims and every bound pair against the truth; the truth's caging sets."""
-        truth = self.truth = check_truth(lambda: _truth_polygon(self.attachments, self.z),
+        truth = self.truth = check_truth(
+            lambda: _truth_polygon(self.attachments, self.z, self.bounds.roi),
                                          self.facts, self.cfg, self.run)
         if truth is None:
             return

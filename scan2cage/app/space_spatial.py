@@ -27,7 +27,14 @@ from scan2cage.app.result import (
     FingerRadiusRecord,
     SetsSummary,
 )
-from scan2cage.app.run_context import FINGER_MODEL, RunContext, Stage, check_truth, warn_pruned
+from scan2cage.app.run_context import (
+    FINGER_MODEL,
+    RunContext,
+    Stage,
+    check_truth,
+    truth_in_roi,
+    warn_pruned,
+)
 from scan2cage.cage.cagemap import CageMap
 from scan2cage.cage.solver import SolverOptions
 from scan2cage.errors import InvalidInput
@@ -43,11 +50,12 @@ __all__ = ["SpatialSpace"]
 _STEER_VOXELS = 2.0
 
 
-def _truth_solid(attachments: dict[str, bytes]) -> Any:
-    """The 3D ground truth (a watertight mesh), or None."""
+def _truth_solid(attachments: dict[str, bytes], roi: tuple[float, ...]) -> Any:
+    """The 3D ground truth (a watertight mesh) of the object in ``roi``, or None."""
     if "ground_truth.ply" not in attachments:
         return None
-    return trimesh.load(io.BytesIO(attachments["ground_truth.ply"]), file_type="ply")
+    mesh = trimesh.load(io.BytesIO(attachments["ground_truth.ply"]), file_type="ply")
+    return truth_in_roi(mesh, roi)
 
 
 def _inner_only(family: ShapeFamily) -> ShapeFamily:
@@ -152,7 +160,8 @@ class SpatialSpace:
     def audit(self) -> None:
         """The 3D audit (:mod:`scan2cage.app.audit_spatial`): T = pieces proved inside the
         truth (⊕ B(r), inscribed, for fingers of radius r)."""
-        truth = check_truth(lambda: _truth_solid(self.attachments), self.facts, self.cfg,
+        truth = check_truth(lambda: _truth_solid(self.attachments, self.bounds.roi),
+                            self.facts, self.cfg,
                             self.run)
         if truth is None:
             return

@@ -23,12 +23,18 @@ from scan2cage.perception.planar import PlanarCarver
 from scan2cage.perception.scene_objects import SceneObjects, find_objects
 from scan2cage.perception.volume import VolumeCarver
 
-__all__ = ["bound_shapes", "compute_bounds"]
+__all__ = ["bound_shapes", "compute_bounds", "scene_objects_of"]
 
 
-def _objects_of(log_path, fixed_frame, topics, max_range, gap_ns,
-                max_points: int = 400_000) -> SceneObjects:
-    """The objects on the support plane among every frame's returns (``scene_objects``)."""
+def scene_objects_of(log_path: str | os.PathLike[str], fixed_frame: str | None = None,
+                     topics: Sequence[str] | None = None, max_range: float = math.inf,
+                     gap_ns: int | None = None, max_points: int = 400_000) -> SceneObjects:
+    """The objects on the support plane among every frame's returns of a 3D range log.
+
+    What :func:`compute_bounds` finds when the log records no ROI, numbered the same
+    (``batch`` counts a scene's objects with it); ``gap_ns``: the longest TF gap
+    interpolated across (None: derived). Raises InvalidInput as ``find_objects`` does.
+    """
     clouds = []
     with open_range_log(log_path, fixed_frame, topics, max_range=max_range,
                         max_tf_gap_ns=gap_ns) as src:
@@ -70,7 +76,7 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
         box_ = roi if roi is not None else (report.scene.roi if report.scene else None)
         scene = None
         if box_ is None and dim == 3:  # find the objects on the support plane
-            scene = _objects_of(log_path, fixed_frame, topics, max_range, gap_ns)
+            scene = scene_objects_of(log_path, fixed_frame, topics, max_range, gap_ns)
             if not 1 <= scene_object <= len(scene.objects):
                 raise InvalidInput(f"{log_path}: object {scene_object} asked for, but "
                                    f"{len(scene.objects)} stand on the support plane")
@@ -107,7 +113,9 @@ def compute_bounds(log_path: str | os.PathLike[str], *, roi: Sequence[float] | N
             ingest.setdefault("warnings", []).append(
                 f"{len(scene.objects)} objects stand on the support plane; bounded object "
                 f"{scene_object} (1: the largest); the others' regions of interest are in "
-                f"bounds.json (scene_objects): pass --object K or one as --roi")
+                f"bounds.json (scene_objects): pass --object K (K = 1 .. "
+                f"{len(scene.objects)}) or one as --roi, or run `scan2cage batch` on the "
+                f"log's folder for one report per object")
     stats["ingest"] = ingest
     stats["fixed_frame"] = ingest["fixed_frame"]
     stats["timings_s"] = {**stats.get("timings_s", {}), "total_s": time.perf_counter() - t0}
