@@ -652,7 +652,9 @@ def _add_batch(sub) -> None:
         help="every log in a folder tree, in parallel, resumable; then the dataset report",
         description="Run the pipeline on every *.mcap, *.db3 and *.bag under DIR, one folder "
         "per object in "
-        "OUT/objects/, in parallel processes (--jobs) or on a Dask cluster "
+        "OUT/objects/ (a 3D log that records no region of interest: one per object on its "
+        "support plane, LOG__object1 … LOG__objectK), in parallel processes (--jobs) or on "
+        "a Dask cluster "
         "(--dask-scheduler; its workers must see the same files). Up-to-date results (same "
         "input bytes, parameters and scan2cage version) are kept; a failing log becomes a "
         "failure row; an interrupted batch leaves no half-written result and resumes where "
