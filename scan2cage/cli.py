@@ -11,7 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from scan2cage.cage.budget import AUTO_SIMPLIFY_VERTICES, AUTO_TOLERANCE, MAX_ROADMAP_VERTICES
+from scan2cage.cage.budget import (
+    AUTO_SIMPLIFY_VERTICES,
+    AUTO_TOLERANCE,
+    MAX_ROADMAP_VERTICES,
+    RUN_ROADMAP_VERTICES,
+    RUN_WIDEN_MAX,
+)
 from scan2cage.cage.options import SolverOptions
 from scan2cage.errors import InvalidInput, Scan2CageError
 from scan2cage.geometry.box_margin import BOX_MARGIN, BOX_MARGIN_RANGE, check_box_margin
@@ -534,7 +540,9 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
                    "this thick around the slice (default 0: the plane)")
     g.add_argument("--simplify-tolerance", type=float, metavar="TAU", help="2D bounds are "
                    "simplified by TAU metres, P⁻ only shrinking, P⁺ only growing (default: one "
-                   "grid cell, at most a tenth of the finger radius; 0: off)")
+                   "grid cell, at most a tenth of the finger radius, widened by √2 steps up to "
+                   f"{RUN_WIDEN_MAX:g}× while the roadmap would exceed "
+                   f"{RUN_ROADMAP_VERTICES:,} vertices, with a warning; 0: off)")
     g.add_argument("--no-audit", dest="audit", action="store_const", const=False,
                    help="skip the soundness audit against a synthetic log's ground truth")
     g.add_argument("--audit-samples", type=int, metavar="N", help="formations sampled per "
