@@ -11,8 +11,10 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +39,12 @@ from scan2cage.geometry.cspace import check_finger_radius
 from scan2cage.geometry.family import BOX_MARGIN, ShapeFamily
 from scan2cage.geometry.planar import family_from_polygons, read_polygon
 from scan2cage.perception.cspace_planar import planar_cspace
+from scan2cage.perception.grid import Grid
 from scan2cage.perception.surface import SurfaceElements
 
-__all__ = ["build_complex", "cage", "check_roadmap", "cspace_family", "family_from_polygons",
-           "fewest_cells", "load_family", "read_surface"]
+__all__ = ["SurfacePly", "build_complex", "cage", "check_roadmap", "cspace_family",
+           "family_from_polygons", "fewest_cells", "load_family", "read_surface",
+           "read_surface_ply"]
 
 PLANAR_SUFFIXES = {".geojson", ".json", ".wkt"}
 MESH_SUFFIXES = {".ply", ".obj", ".stl", ".off"}
@@ -77,6 +81,141 @@ def read_surface(path: str | Path) -> SurfaceElements:
     return SurfaceElements(np.concatenate(segments), np.concatenate(tolerances))
 
 
+@dataclass(frozen=True)
+class SurfacePly:
+    """What ``surface.ply`` holds: the triangles with their tolerances, the ROI and z_cut
+    they speak for (an element is within w of the object; only the object inside them is
+    bounded), and the voxel grid of the bounds' meshes."""
+
+    elements: SurfaceElements
+    roi: tuple[float, ...]
+    z_cut: float | None
+    grid: Grid
+
+
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
+              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
+              "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
+              "float64": "f8"}
+
+
+def read_surface_ply(path: str | Path) -> SurfacePly:
+    """The observed 3D surface from ``surface.ply`` (as ``bounds`` writes it): triangles
+    with a per-face ``tolerance`` property (metres), ASCII or binary, and the header's
+    ``roi``, ``z_cut`` and ``grid`` comments."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InvalidInput(f"{path}: cannot be read ({exc})") from exc
+    end = data.find(b"end_header")
+    stop = data.find(b"\n", end) + 1 if end >= 0 else 0
+    lines = data[:stop].decode("ascii", "replace").splitlines() if stop else []
+    if not lines or lines[0].strip() != "ply":
+        raise InvalidInput(f"{path}: not a PLY file (expected 'ply' on the first line and an "
+                           f"'end_header')")
+
+    def bad(what: str) -> InvalidInput:
+        return InvalidInput(f"{path}: {what}")
+
+    fmt, comments, elements = None, {}, []
+    for line in lines[1:-1]:
+        words = line.split()
+        if not words:
+            continue
+        if words[0] == "format" and len(words) >= 2:
+            fmt = words[1]
+        elif words[0] == "comment" and len(words) >= 2:
+            comments[words[1]] = words[2:]
+        elif words[0] == "element" and len(words) == 3 and words[2].isdigit():
+            elements.append((words[1], int(words[2]), []))
+        elif words[0] == "property" and elements:
+            elements[-1][2].append(words[1:])
+        elif words[0] not in ("obj_info",):
+            raise bad(f"unreadable PLY header line {line!r}")
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise bad(f"unknown PLY format {fmt!r}")
+    if [e[0] for e in elements] != ["vertex", "face"]:
+        raise bad(f"expected a 'vertex' and a 'face' element, found "
+                  f"{[e[0] for e in elements]}")
+    (_, n_vert, vprops), (_, n_face, fprops) = elements
+    try:
+        vdt = [(p[1], _PLY_TYPES[p[0]]) for p in vprops]
+        lists = [p for p in fprops if p[0] == "list"]
+        if len(lists) != 1 or lists[0][3] not in ("vertex_indices", "vertex_index"):
+            raise KeyError("one list property 'vertex_indices' per face")
+        fdt = []
+        for p in fprops:
+            if p[0] == "list":
+                fdt += [("n", _PLY_TYPES[p[1]]), ("v", _PLY_TYPES[p[2]], (3,))]
+            else:
+                fdt.append((p[1], _PLY_TYPES[p[0]]))
+    except (KeyError, IndexError) as exc:
+        raise bad(f"unreadable PLY properties ({exc})") from exc
+    if not {"x", "y", "z"} <= {n for n, _ in vdt}:
+        raise bad("the vertices need x, y and z")
+    if "tolerance" not in {n for n, *_ in fdt}:
+        raise bad("the faces have no 'tolerance' property (metres each face's points lie "
+                  "within of the object)")
+    body = data[stop:]
+    try:
+        if fmt == "ascii":
+            rows = body.decode("ascii").split("\n")
+            rows = [r for r in rows if r.strip()]
+            verts = np.array([r.split() for r in rows[:n_vert]], dtype=float).reshape(
+                n_vert, len(vdt))
+            faces = np.array([r.split() for r in rows[n_vert:n_vert + n_face]],
+                             dtype=float).reshape(n_face, len(fdt) + 2)
+            names = [n for n, *_ in vdt]
+            v = verts[:, [names.index(c) for c in "xyz"]]
+            fnames = []
+            for name, *_ in fdt:
+                fnames += ["v"] * 3 if name == "v" else [name]
+            count = faces[:, fnames.index("n")]
+            at = fnames.index("v")
+            index, w = faces[:, at:at + 3], faces[:, fnames.index("tolerance")]
+            if len(rows) != n_vert + n_face:
+                raise ValueError(f"{len(rows)} data lines for {n_vert + n_face} elements")
+        else:
+            order = "<" if fmt == "binary_little_endian" else ">"
+            vd = np.dtype([(n, order + t) for n, t in vdt])
+            fd = np.dtype([(n, order + t[0], *t[1:]) for n, *t in fdt])
+            if len(body) != n_vert * vd.itemsize + n_face * fd.itemsize:
+                raise ValueError("the data size does not match the header (every face must "
+                                 "be a triangle)")
+            vrec = np.frombuffer(body, vd, n_vert)
+            frec = np.frombuffer(body, fd, n_face, offset=n_vert * vd.itemsize)
+            v = np.stack([vrec[c].astype(float) for c in "xyz"], axis=1)
+            count, index, w = frec["n"], frec["v"], frec["tolerance"].astype(float)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise bad(f"unreadable PLY data ({exc})") from exc
+    if np.any(count != 3):
+        raise bad("every face must be a triangle (3 vertex indices)")
+    if not np.all(np.isfinite(v)):
+        raise bad("a vertex has a non-finite coordinate")
+    if n_face and (index.min() < 0 or index.max() >= n_vert or np.any(index % 1)):
+        raise bad(f"face indices must be vertex numbers 0..{n_vert - 1}")
+    ok = np.isfinite(w) & (w >= 0)
+    if not ok.all():
+        k = int(np.flatnonzero(~ok)[0])
+        raise bad(f"face {k} has tolerance {w[k]!r}; expected a finite number >= 0 (metres)")
+    tri = v[np.asarray(index, dtype=np.int64)]
+    try:
+        roi = tuple(float(x) for x in comments["roi"])
+        z_text = comments["z_cut"]
+        z_cut = None if z_text == ["none"] else float(z_text[0])
+        g = [float(x) for x in comments["grid"]]
+        shape = tuple(int(x) for x in g[4:])
+        grid = Grid(origin=np.array(g[:3]), cell=g[3], shape=shape)
+        if len(roi) != 6 or len(shape) != 3 or not (g[3] > 0 and all(map(math.isfinite, g))):
+            raise ValueError("wrong number of values")
+    except (KeyError, IndexError, ValueError) as exc:
+        raise bad(f"not a scan2cage surface: the header needs 'comment roi x0 y0 z0 x1 y1 z1', "
+                  f"'comment z_cut Z|none' and 'comment grid ox oy oz voxel nx ny nz' "
+                  f"({exc!r})") from exc
+    return SurfacePly(SurfaceElements(tri, w), roi, z_cut, grid)
+
+
 def cspace_family(inner: BaseGeometry, outer: BaseGeometry | None, finger_radius: float,
                   surface: SurfaceElements | None = None) -> ShapeFamily:
     """The planar family for disc fingers of ``finger_radius``: C⁻ ⊆ P ⊕ B(r) ⊆ C⁺.
@@ -96,7 +235,7 @@ def cspace_family(inner: BaseGeometry, outer: BaseGeometry | None, finger_radius
     return family
 
 
-def load_family(inner: str | Path, outer: str | Path | None = None, *,
+def load_family(inner: str | Path | None, outer: str | Path | None = None, *,
                 finger_radius: float = 0.0, surface: str | Path | None = None,
                 simplify_tolerance: float | None = 0.0,
                 inspect: Callable[[BaseGeometry], None] | None = None,
@@ -107,7 +246,10 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
     and a 3D file is rejected. ``finger_radius`` > 0 (metres) gives the family
     of finger centres: for disc fingers (:func:`cspace_family`), with the observed
     ``surface`` (``surface.geojson`` from ``bounds``) as extra barriers; for ball
-    fingers, each convex piece dilated (:func:`~scan2cage.geometry.cspace_mesh.dilate_family`).
+    fingers, each convex piece dilated (:func:`~scan2cage.geometry.cspace_mesh.dilate_family`),
+    or, with ``surface.ply`` from ``bounds`` and that run's ``inner.ply``/``outer.ply``, the
+    voxel C-space family ``run`` builds (:func:`_surface_family_3d`; ``inner`` None: P⁻ is
+    empty, as ``bounds`` writes no ``inner.ply`` then).
     2D bounds are simplified soundly (P⁻ only shrinks, P⁺ only grows) by
     ``simplify_tolerance`` input units; None: only bounds of more than
     AUTO_SIMPLIFY_VERTICES vertices, by the AUTO_TOLERANCE rule; the family's
@@ -115,6 +257,12 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
     point fingers before its convex pieces are built, which takes minutes for 10⁵ vertices
     (e.g. to refuse a roadmap too large with :func:`fewest_cells` and :func:`check_roadmap`).
     """
+    if inner is None:
+        if surface is None or Path(surface).suffix.lower() != ".ply" or outer is None:
+            raise InvalidInput("no inner bound: P⁻ may be left out (empty) only for 3D bounds "
+                               "with their outer bound and surface.ply")
+        return _surface_family_3d(None, Path(outer), Path(surface), check_finger_radius(
+            finger_radius), mesh_options)
     paths = [Path(inner)] + ([Path(outer)] if outer is not None else [])
     kinds = set()
     for p in paths:
@@ -145,7 +293,11 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
                                               "automatic": simplify_tolerance is None}
         return family
     if surface is not None:
-        raise InvalidInput(f"{surface}: surface barriers are read for 2D families only")
+        if Path(surface).suffix.lower() != ".ply":
+            raise InvalidInput(f"{surface}: 3D surface barriers are read from surface.ply "
+                               f"(as 'bounds' writes it)")
+        return _surface_family_3d(paths[0], paths[1] if outer is not None else paths[0],
+                                  Path(surface), r, mesh_options)
     from scan2cage.geometry.simplify import load_mesh_family
 
     with _naming(paths):
@@ -157,6 +309,47 @@ def load_family(inner: str | Path, outer: str | Path | None = None, *,
 
     return dilate_family(family, r, **({"max_facets": mesh_options["max_facets"]}
                                        if mesh_options.get("max_facets") else {}))
+
+
+def _surface_family_3d(inner: Path | None, outer: Path, surface: Path, radius: float,
+                       mesh_options: dict) -> ShapeFamily:
+    """The 3D C-space family from ``bounds`` files, as ``run`` builds it: the meshes read
+    back into the voxels they bound (exact), C⁻ = fill(P⁻ ⊕ B(r) ∪ ⋃ E ⊕ B(r − w)) ∩ C⁺ on
+    that grid, then its convex pieces
+    (:func:`~scan2cage.perception.cspace_volume.volume_cspace_family`)."""
+    from scan2cage.geometry.mesh import read_mesh
+    from scan2cage.geometry.simplify import SimplifyOptions, load_mesh_family
+    from scan2cage.perception.assumptions import SensorAssumptions
+    from scan2cage.perception.bounds import Bounds
+    from scan2cage.perception.cspace_volume import volume_cspace_family
+    from scan2cage.perception.grid import GridSet, voxel_mask
+
+    sp = read_surface_ply(surface)
+    if radius == 0:  # every element has w >= 0 = r: none bars anything
+        if inner is None:
+            raise InvalidGeometry(f"{outer}: no inner bound and finger radius 0: P⁻ is empty")
+        family = load_mesh_family(inner, outer, **mesh_options)
+        family.notes["surface"] = {"file": str(surface), "elements": len(sp.elements),
+                                   "skipped_tolerance_not_below_radius": len(sp.elements)}
+        return family
+    try:
+        opts = SimplifyOptions(**mesh_options)
+    except TypeError as exc:
+        raise InvalidInput(f"unknown simplification option: {exc}") from exc
+    grid = sp.grid
+    where = f" (the voxel grid of {surface})"
+    p_plus = voxel_mask(read_mesh(outer), grid, f"{outer}{where}")
+    p_minus = (np.zeros(grid.shape, dtype=bool) if inner is None else
+               voxel_mask(read_mesh(inner), grid, f"{inner}{where}"))
+    if (p_minus & ~p_plus).any():
+        raise InvalidGeometry(f"{inner} and {outer}: P⁻ is not inside P⁺")
+    bounds = Bounds(3, sp.roi, GridSet(grid, p_minus), GridSet(grid, p_plus),
+                    SensorAssumptions(voxel_size=grid.cell), np.zeros((0, 3)),
+                    {"z_cut_m": sp.z_cut})
+    _, family = volume_cspace_family(bounds, radius, sp.elements, opts,
+                                     sources=("C⁻ mesh", str(outer)))
+    family.notes["surface"] = {"file": str(surface), "elements": len(sp.elements)}
+    return family
 
 
 def _simplified(inner: BaseGeometry, outer: BaseGeometry | None, tolerance: float | None):

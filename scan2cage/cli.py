@@ -109,17 +109,22 @@ def _add_cage(sub) -> None:
         "open at a pinch point are kept). Dispersion "
         "values are in squared input length units.",
     )
-    p.add_argument("--inner", required=True, type=Path, help="P⁻: space certainly occupied")
+    p.add_argument("--inner", type=Path, help="P⁻: space certainly occupied (required, except "
+                   "for 3D bounds with --surface surface.ply, where a missing inner.ply means "
+                   "P⁻ is empty)")
     p.add_argument("--outer", type=Path, help="P⁺: space possibly occupied (default: = inner, "
                    "the shape is known exactly)")
     p.add_argument("--fingers", required=True, type=_finger_count, help="number of fingers φ ≥ 2")
     p.add_argument("--finger-radius", type=_non_negative_float, default=0.0, metavar="R",
-                   help="radius of the disc (2D) fingers in input units (metres): formations "
+                   help="radius of the disc (2D) or ball (3D) fingers in input units (metres): "
+                   "formations "
                    "are finger centres, caged around C⁻ ⊆ P ⊕ B(R) ⊆ C⁺ (default 0: the "
                    "paper's point fingers)")
-    p.add_argument("--surface", type=Path, metavar="FILE", help="2D: the observed surface "
-                   "(surface.geojson from 'bounds', LineStrings with a tolerance): with "
-                   "--finger-radius, barriers that fingers cannot cross")
+    p.add_argument("--surface", type=Path, metavar="FILE", help="the observed surface from "
+                   "'bounds' (2D: surface.geojson, LineStrings with a tolerance; 3D: "
+                   "surface.ply, triangles with a per-face tolerance, with that run's "
+                   "inner.ply/outer.ply): with --finger-radius, barriers that fingers cannot "
+                   "cross")
     p.add_argument("--dispersion", choices=("pairwise", "ring"), default="pairwise",
                    help="pairwise: sum of squared distances of all finger pairs (the paper's, "
                    "default); ring: neighbours on a cycle only (solved with OSQP)")
@@ -359,6 +364,9 @@ def _run_cage(args: argparse.Namespace) -> int:
         check_roadmap(fewest_cells(inner), args.fingers, dispersion.symmetric, ceiling,
                       args.max_roadmap, at_least=True)
 
+    if args.inner is None and not (args.surface and args.surface.suffix.lower() == ".ply"):
+        raise InvalidInput("--inner is required (it may be left out only for 3D bounds with "
+                           "--surface surface.ply: P⁻ empty)")
     family = load_family(args.inner, args.outer, finger_radius=args.finger_radius,
                          surface=args.surface, simplify_tolerance=args.simplify_tolerance,
                          inspect=refuse_early,
@@ -370,7 +378,8 @@ def _run_cage(args: argparse.Namespace) -> int:
     result = cage(family, args.fingers, args.dispersion, ceiling,
                   SolverOptions(rel_tol=args.rel_tol), margin=args.margin,
                   max_roadmap=args.max_roadmap, progress=_say)
-    inputs = {"inner": str(args.inner), "outer": str(args.outer or args.inner),
+    inputs = {"inner": str(args.inner) if args.inner else None,
+              "outer": str(args.outer or args.inner),
               "surface": str(args.surface) if args.surface else None,
               "finger_radius": args.finger_radius}
     writers = {}

@@ -61,7 +61,8 @@ from scan2cage.perception.bounds import Bounds
 from scan2cage.perception.grid import Grid, GridSet, unknown_fraction, well_composed
 from scan2cage.perception.surface import SurfaceElements
 
-__all__ = ["dilate_volume_bounds", "point_triangle_distance"]
+__all__ = ["STEER_VOXELS", "dilate_volume_bounds", "point_triangle_distance",
+           "volume_cspace_family"]
 
 # per-element outcome codes of _mark_elements
 _USED, _WIDE, _SMALL, _OUTSIDE, _CONTRADICTED = 0, 1, 2, 3, 4
@@ -391,5 +392,38 @@ def dilate_volume_bounds(bounds: Bounds, radius: float,
              "outer_volume_m3": cspace["outer_volume_m3"],
              "unknown_fraction": unknown_fraction(c_plus, c_minus, grid, roi),
              "cspace": cspace}
+    # the barriers are in C⁻ now; C-space bounds carry none (write_bounds writes no surface)
     return replace(bounds, roi=roi, inner=GridSet(grid, c_minus), outer=GridSet(grid, c_plus),
-                   stats=stats)
+                   stats=stats, surface=None)
+
+
+#: CoACD's input for the 3D C⁻ may be simplified by this many voxels: a voxel mesh's
+#: staircase is an artefact of the grid that one voxel of tolerance does not remove (the
+#: torus's C⁻: 6,488 faces at 1 voxel, 3,660 at 1.7), and the parts only steer.
+STEER_VOXELS = 2.0
+
+
+def volume_cspace_family(bounds: Bounds, radius: float, surface: SurfaceElements | None,
+                         opts: Any, *, sources: tuple[str, str] = ("C⁻ mesh", "P⁺ mesh")
+                         ) -> tuple[Bounds, Any]:
+    """The voxel C-space bounds and their family of convex pieces for ball fingers of
+    ``radius``: :func:`dilate_volume_bounds`, then
+    :func:`~scan2cage.geometry.cspace_mesh.cspace_family_from_meshes` on C⁻'s mesh and
+    P⁺'s (C⁺'s mesh the fallback), as ``run`` does. ``opts``: ``SimplifyOptions``.
+
+    Returns (C-space bounds, family); the family's ``notes["cspace"]`` are the C-space
+    stats (volumes, surface elements used and skipped). InvalidGeometry when C⁻ is empty.
+    """
+    from scan2cage.geometry.cspace_mesh import cspace_family_from_meshes
+
+    cb = dilate_volume_bounds(bounds, radius, surface)
+    if not cb.inner.mask.any():
+        raise InvalidGeometry(f"C⁻ is empty in 3D for finger radius {radius} m: nothing is "
+                              f"certainly within reach of the object")
+    c_minus = cb.inner.mesh()
+    family = cspace_family_from_meshes(
+        c_minus, bounds.outer.mesh(), radius, opts, c_plus=cb.outer.mesh(),
+        steer_tolerance=STEER_VOXELS * bounds.outer.grid.cell / float(np.max(c_minus.extents)),
+        sources=sources)
+    family.notes["cspace"] = cb.stats["cspace"]
+    return cb, family

@@ -21,7 +21,7 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.errors import InvalidInput
 
-__all__ = ["Grid", "GridSet", "mask_polygons", "unknown_fraction", "voxel_mesh",
+__all__ = ["Grid", "GridSet", "mask_polygons", "unknown_fraction", "voxel_mask", "voxel_mesh",
            "well_composed"]
 
 
@@ -267,3 +267,72 @@ def voxel_mesh(mask: np.ndarray, origin: np.ndarray, cell: float) -> trimesh.Tri
     q = inv.reshape(-1, 4)
     tris = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
     return trimesh.Trimesh(vertices=verts, faces=tris, process=False)
+
+
+#: How far (in voxels) a vertex of a voxel mesh read from a file may lie off the lattice.
+_ON_LATTICE = 1e-3
+
+
+def voxel_mask(mesh: trimesh.Trimesh, grid: Grid, source: str = "mesh") -> np.ndarray:
+    """The voxels of ``grid`` whose union ``mesh`` bounds: the inverse of :func:`voxel_mesh`.
+
+    Exact, no rounding either way: every face must be half of a unit square of the grid's
+    lattice (as ``voxel_mesh`` writes them), the inside is read by parity along z, and the
+    result's boundary squares must be the mesh's, else :class:`InvalidInput`. Vertices
+    within ``_ON_LATTICE`` voxels of a lattice point are read as on it: ``bounds`` writes
+    its PLY meshes with float32 vertices (trimesh), 1.5e-5 voxels of 4 mm off at 1 m.
+
+    >>> m = np.zeros((3, 2, 2), bool); m[0, 0, 0] = m[2, 1, 1] = True
+    >>> g = Grid(np.array([0.1, 0.0, -0.2]), 0.5, m.shape)
+    >>> bool((voxel_mask(voxel_mesh(m, g.origin, g.cell), g) == m).all())
+    True
+    """
+    shape = np.asarray(grid.shape, dtype=np.int64)
+    if len(mesh.faces) == 0:
+        return np.zeros(grid.shape, dtype=bool)
+    lat = (np.asarray(mesh.vertices, dtype=float) - grid.origin) / grid.cell
+    idx = np.rint(lat)
+    if not np.all(np.abs(lat - idx) <= _ON_LATTICE):
+        raise InvalidInput(f"{source}: its vertices are not on the voxel grid (origin "
+                           f"{grid.origin.tolist()}, voxel {grid.cell} m) the bounds were "
+                           f"carved on")
+    tri = idx.astype(np.int64)[np.asarray(mesh.faces, dtype=np.int64)]
+    lo, ext = tri.min(axis=1), np.ptp(tri, axis=1)
+    if not np.all(np.sort(ext, axis=1) == [0, 1, 1]):
+        raise InvalidInput(f"{source}: not a voxel mesh (a face is not half of one voxel's "
+                           f"side)")
+    axis = np.argmin(ext, axis=1)
+    limit = np.where(np.arange(3)[None, :] == axis[:, None], shape[None, :], shape[None, :] - 1)
+    if np.any(lo < 0) or np.any(lo > limit):
+        raise InvalidInput(f"{source}: reaches outside the voxel grid of shape {grid.shape}")
+    keys = _square_keys(axis, lo, shape)
+    squares, first, count = np.unique(keys, return_index=True, return_counts=True)
+    off = tri - lo[:, None, :]  # each corner's offset in its square: 0 or 1 per axis
+    first_axis, second_axis = np.where(axis == 0, 1, 0), np.where(axis == 2, 1, 2)
+    bit = np.left_shift(1, np.take_along_axis(off, first_axis[:, None, None], 2)[..., 0]
+                        + 2 * np.take_along_axis(off, second_axis[:, None, None], 2)[..., 0])
+    corners = np.zeros(len(squares), dtype=np.int64)
+    np.bitwise_or.at(corners, np.searchsorted(squares, keys), np.bitwise_or.reduce(bit, axis=1))
+    if np.any(count != 2) or np.any(corners != 15):
+        raise InvalidInput(f"{source}: not a voxel mesh (a voxel's side is not two triangles "
+                           f"covering it)")
+    z = lo[first][axis[first] == 2]  # each square once (a square is two triangles)
+    count = np.zeros((shape[0], shape[1], shape[2] + 1), dtype=np.int64)
+    np.add.at(count, (z[:, 0], z[:, 1], z[:, 2]), 1)
+    mask = np.cumsum(count, axis=2)[:, :, :-1] % 2 == 1
+    boundary = []
+    for a in range(3):
+        pad = [(0, 0)] * 3
+        pad[a] = (1, 1)
+        at = np.argwhere(np.diff(np.pad(mask, pad).astype(np.int8), axis=a) != 0)
+        boundary.append(_square_keys(np.full(len(at), a), at, shape))
+    if not np.array_equal(np.unique(np.concatenate(boundary)), squares):
+        raise InvalidInput(f"{source}: not the closed boundary of a union of voxels of the "
+                           f"bounds' grid")
+    return mask
+
+
+def _square_keys(axis: np.ndarray, lo: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """One integer per lattice unit square (normal ``axis``, lowest corner ``lo``)."""
+    n = shape + 1
+    return ((axis * n[0] + lo[:, 0]) * n[1] + lo[:, 1]) * n[2] + lo[:, 2]

@@ -33,8 +33,8 @@ from scan2cage.perception.planar import PlanarCarver
 from scan2cage.perception.scene_objects import SceneObjects, find_objects
 from scan2cage.perception.volume import VolumeCarver
 
-__all__ = ["BOUNDS_FORMAT_VERSION", "bound_shapes", "compute_bounds", "surface_geojson",
-           "write_bounds"]
+__all__ = ["BOUNDS_FORMAT_VERSION", "SURFACE_PLY_MEANING", "bound_shapes", "compute_bounds",
+           "surface_geojson", "write_bounds", "write_surface_ply"]
 
 BOUNDS_FORMAT_VERSION = 1
 
@@ -166,10 +166,62 @@ def surface_geojson(surface: Any) -> dict[str, Any]:
         for seg, w in zip(surface.vertices, surface.tolerance, strict=True)]}
 
 
+#: What ``surface.ply`` holds, for its header and ``bounds.json``.
+SURFACE_PLY_MEANING = ("observed surface elements: every point of a face lies within its "
+                       "'tolerance' (m) of the object; a face with three equal corners is a "
+                       "single return")
+
+
+def write_surface_ply(surface: Any, path: Path, bounds: Bounds) -> None:
+    """The 3D observed surface as a binary PLY: a ``tolerance`` (double, metres) per face,
+    vertices as doubles (the triangles read back bit for bit), each element its own
+    vertices (a single return: one vertex, the face's three indices equal).
+
+    The header's comments give what the elements describe and what a reader needs to
+    build the C-space family from them with the bounds' meshes: the ROI and z_cut (an
+    element speaks only for the object inside them) and the voxel grid of
+    ``inner.ply``/``outer.ply`` (:func:`scan2cage.api.read_surface`).
+    """
+    tri = np.ascontiguousarray(surface.vertices, dtype="<f8").reshape(-1, 3, 3)
+    point = np.all(tri == tri[:, :1], axis=(1, 2))
+    start = np.concatenate([[0], np.cumsum(np.where(point, 1, 3))[:-1]]).astype(np.int64)
+    index = start[:, None] + np.where(point[:, None], 0, np.arange(3)[None, :])
+    keep = np.ones((len(tri), 3), dtype=bool)
+    keep[point, 1:] = False
+    verts = tri[keep]  # row-major: each element's kept corners in order
+    grid = bounds.outer.grid
+    z_cut = bounds.stats.get("z_cut_m")
+
+    def nums(values: Any) -> str:
+        return " ".join(repr(float(x)) for x in values)
+
+    header = "\n".join([
+        "ply", "format binary_little_endian 1.0",
+        f"comment scan2cage surface: {SURFACE_PLY_MEANING}",
+        f"comment roi {nums(bounds.roi)}",
+        f"comment z_cut {'none' if z_cut is None else repr(float(z_cut))}",
+        f"comment grid {nums(grid.origin)} {float(grid.cell)!r} "
+        f"{' '.join(str(int(n)) for n in grid.shape)}",
+        f"element vertex {len(verts)}",
+        "property double x", "property double y", "property double z",
+        f"element face {len(tri)}",
+        "property list uchar int vertex_indices", "property double tolerance",
+        "end_header"]) + "\n"
+    faces = np.zeros(len(tri), dtype=[("n", "u1"), ("v", "<i4", (3,)), ("w", "<f8")])
+    faces["n"] = 3
+    faces["v"] = index
+    faces["w"] = np.asarray(surface.tolerance, dtype="<f8")
+    with open(path, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(np.ascontiguousarray(verts, dtype="<f8").tobytes())
+        fh.write(faces.tobytes())
+
+
 def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str], *,
                  extra: Callable[[Path], Any] | None = None) -> Path:
     """Write ``inner``/``outer`` (.geojson in 2D, .ply in 3D), ``bounds.json`` and ``bounds.png``,
-    and the observed surface with each element's tolerance (``surface.geojson``, 2D).
+    and the observed surface with each element's tolerance (``surface.geojson``, 2D;
+    ``surface.ply``, 3D: :func:`write_surface_ply`).
     ``extra`` writes more into the finished folder before it is put in place (the
     ``bounds`` command's scene.mcap), so its failure too leaves nothing.
 
@@ -179,7 +231,8 @@ def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str], *,
     tmp = make_temp_dir(out)
     try:
         inner, outer = bound_shapes(bounds)
-        files = {}
+        files: dict[str, str | None] = {}
+        notes: dict[str, Any] = {}
         if bounds.dimension == 2:
             for name, geom in (("inner", inner), ("outer", outer)):
                 (tmp / f"{name}.geojson").write_text(json.dumps(_geojson(geom, name)))
@@ -197,11 +250,21 @@ def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str], *,
                 files[name] = f"{name}.ply"
             measures = {"inner_volume_m3": float(abs(inner.volume)) if len(inner.faces) else 0.0,
                         "outer_volume_m3": float(abs(outer.volume)) if len(outer.faces) else 0.0}
+            if bounds.surface is not None:
+                write_surface_ply(bounds.surface, tmp / "surface.ply", bounds)
+                files["surface"] = "surface.ply"
+                notes["surface_file"] = {
+                    "file": "surface.ply", "meaning": SURFACE_PLY_MEANING,
+                    "elements": len(bounds.surface),
+                    "rests_on": ("surface_continuity (triangles of grid-neighbouring returns; "
+                                 "single returns need no assumption)"
+                                 if bounds.assumptions.surface_continuity else
+                                 "nothing: single returns only (surface_continuity off)")}
         doc = {
             "format": "scan2cage.bounds", "version": BOUNDS_FORMAT_VERSION,
             "dimension": bounds.dimension, "units": "m", "roi": list(bounds.roi),
             "files": files, "assumptions": bounds.assumptions.to_dict(),
-            "exported": measures, **bounds.stats,
+            "exported": measures, **notes, **bounds.stats,
         }
         (tmp / "bounds.json").write_text(json.dumps(doc, indent=2, default=json_default))
         plot_bounds(bounds, tmp / "bounds.png")
