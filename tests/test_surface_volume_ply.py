@@ -77,9 +77,12 @@ def test_round_trip(scan):
     g = bounds.outer.grid
     assert np.array_equal(sp.grid.origin, g.origin) and sp.grid.cell == g.cell
     assert sp.grid.shape == g.shape
-    # the meshes (float32 vertices) read back into exactly the bounds' voxels
+    # the meshes read back exactly (double vertices), and into exactly the bounds' voxels
     assert doc["files"]["inner"] is None and not bounds.inner.mask.any()  # P⁻ empty
-    assert np.array_equal(voxel_mask(read_mesh(out / "outer.ply"), sp.grid), bounds.outer.mask)
+    outer = read_mesh(out / "outer.ply")
+    assert np.array_equal(outer.vertices, bounds.outer.mesh().vertices)
+    assert np.array_equal(outer.faces, bounds.outer.mesh().faces)
+    assert np.array_equal(voxel_mask(outer, sp.grid), bounds.outer.mask)
 
 
 def test_voxel_mask_refuses_what_is_not_a_voxel_mesh_of_the_grid(scan):

@@ -34,7 +34,7 @@ from scan2cage.perception.scene_objects import SceneObjects, find_objects
 from scan2cage.perception.volume import VolumeCarver
 
 __all__ = ["BOUNDS_FORMAT_VERSION", "SURFACE_PLY_MEANING", "bound_shapes", "compute_bounds",
-           "surface_geojson", "write_bounds", "write_surface_ply"]
+           "surface_geojson", "write_bounds", "write_mesh_ply", "write_surface_ply"]
 
 BOUNDS_FORMAT_VERSION = 1
 
@@ -172,6 +172,25 @@ SURFACE_PLY_MEANING = ("observed surface elements: every point of a face lies wi
                        "single return")
 
 
+def write_mesh_ply(mesh: Any, path: Path) -> None:
+    """A triangle mesh as a binary PLY with double-precision vertices: the bounds' corners
+    read back exactly (trimesh's PLY export rounds them to float32, which could move P⁺
+    inwards and P⁻ outwards by 6e-8 m at 1 m, beyond the 1e-9 m numeric margin)."""
+    verts = np.ascontiguousarray(mesh.vertices, dtype="<f8")
+    faces = np.zeros(len(mesh.faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
+    faces["n"] = 3
+    faces["v"] = np.asarray(mesh.faces)
+    header = "\n".join([
+        "ply", "format binary_little_endian 1.0", f"element vertex {len(verts)}",
+        "property double x", "property double y", "property double z",
+        f"element face {len(faces)}", "property list uchar int vertex_indices",
+        "end_header"]) + "\n"
+    with open(path, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(verts.tobytes())
+        fh.write(faces.tobytes())
+
+
 def write_surface_ply(surface: Any, path: Path, bounds: Bounds) -> None:
     """The 3D observed surface as a binary PLY: a ``tolerance`` (double, metres) per face,
     vertices as doubles (the triangles read back bit for bit), each element its own
@@ -246,7 +265,7 @@ def write_bounds(bounds: Bounds, out_dir: str | os.PathLike[str], *,
                 if len(mesh.faces) == 0:  # no file: a PLY of 0 vertices is one many readers
                     files[name] = None    # (Open3D) refuse; bounds.json says it is empty
                     continue
-                mesh.export(tmp / f"{name}.ply", file_type="ply")
+                write_mesh_ply(mesh, tmp / f"{name}.ply")
                 files[name] = f"{name}.ply"
             measures = {"inner_volume_m3": float(abs(inner.volume)) if len(inner.faces) else 0.0,
                         "outer_volume_m3": float(abs(outer.volume)) if len(outer.faces) else 0.0}
