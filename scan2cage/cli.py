@@ -609,9 +609,10 @@ def _run_run(args: argparse.Namespace) -> int:
     if audit is not None:
         from scan2cage.app.verdict import audit_verdict
 
+        found = ("the truth not caged: no claim to check" if audit["true_sets"] is None else
+                 f"{audit['true_sets_found']} of {audit['true_sets']} true caging sets found")
         print(f"soundness audit: {audit_verdict(audit)} "
-              f"({audit['formations_checked']} formations checked, "
-              f"{audit['true_sets_found']} of {audit['true_sets']} true caging sets found)")
+              f"({audit['formations_checked']} formations checked, {found})")
     print(f"report: {args.output / 'report.html'}")
     if doc["status"] == "audit_failed":
         from scan2cage.app.audit import failure_summary

@@ -112,3 +112,16 @@ def test_a_claim_whose_finger_is_inside_the_truth_is_a_failure(exact):
     assert not audit.passed
     assert len(audit.failures) == len(family_map.caging_sets)
     assert all(not f["fingers_clear_of_truth"] for f in audit.failures)
+
+
+def test_without_a_claim_the_truth_is_not_caged_and_says_so(exact):
+    """No claim: T is not built, and true_sets is None (not computed), never a 0 that reads as
+    'the truth has no caging set'."""
+    pieces, family, _ = exact
+
+    def never():
+        raise AssertionError("T built without a claim to check")
+
+    carved = (_voxels(pieces, inner=True), _voxels(pieces, inner=False))
+    audit = audit_spatial(None, _mesh(pieces), family, carved, ROI, never, samples=3)
+    assert audit.passed and audit.true_sets is None and audit.to_dict()["yield"] is None

@@ -64,7 +64,7 @@ class AuditResult:
     passed: bool
     formations_checked: int
     failures: tuple[dict[str, Any], ...]
-    true_sets: int
+    true_sets: int | None  # None: the truth was not caged (3D, no claim to check)
     true_sets_found: int
     margin_kept: dict[int, float]  # true set id → best family margin / true margin
     truth_tolerance_m: float  # T = the truth simplified inside by this (0: the exact truth)

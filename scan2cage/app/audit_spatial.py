@@ -18,7 +18,7 @@ and is checked against T, convex pieces of the true mesh proved inside it
 claim T confirms holds for P. T is smaller than P, so a claim T does not
 confirm is reported as *unconfirmed* (not as broken). The yield counts T's
 caging sets that hold a confirmed representative. T is only built when there
-is a claim to check.
+is a claim to check; otherwise ``true_sets`` is None (not computed, not 0).
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ def audit_spatial(family_map: CageMap | None, truth: trimesh.Trimesh, family: Sh
                                  s.margin / t.margin if t.margin > 0 else math.inf)
     return AuditResult(
         passed=not failures and contained, formations_checked=checked,
-        failures=tuple(failures), true_sets=len(true_map.caging_sets) if true_map else 0,
+        failures=tuple(failures), true_sets=len(true_map.caging_sets) if true_map else None,
         true_sets_found=len(kept), margin_kept=dict(sorted(kept.items())), truth_tolerance_m=0.0,
         rechecked_exact=0, containment=containment, bounds_tolerance=0.0,
         bounds_contain_truth=contained, units="m³",

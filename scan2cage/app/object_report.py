@@ -121,7 +121,8 @@ def _audit(doc: dict[str, Any], files: set[str]) -> str:
              f"there is checked on the exact truth: {a['rechecked_exact']} were)"),
             *((("claims the inner proxy of the truth could not confirm (not broken)",
                 a["unconfirmed"]),) if a.get("units") == "m³" else ()),
-            ("true caging sets", a["true_sets"]),
+            ("true caging sets", "not computed (no claim to check)" if a["true_sets"] is None
+             else a["true_sets"]),
             ("true sets holding a family set (yield)",
              f"{a['true_sets_found']} ({fmt(a['yield'])})"),
             ("margin kept (family / true)", kept)]
