@@ -14,7 +14,6 @@ from __future__ import annotations
 import io
 from typing import Any
 
-import numpy as np
 import trimesh
 
 from scan2cage.api import _naming, cage
@@ -43,11 +42,6 @@ from scan2cage.perception.bounds import Bounds
 from scan2cage.report.verdict import failure_summary
 
 __all__ = ["SpatialSpace"]
-
-#: CoACD's input for the 3D C⁻ may be simplified by this many voxels: a voxel mesh's
-#: staircase is an artefact of the grid that one voxel of tolerance does not remove (the
-#: torus's C⁻: 6,488 faces at 1 voxel, 3,660 at 1.7), and the parts only steer.
-_STEER_VOXELS = 2.0
 
 
 def _truth_solid(attachments: dict[str, bytes], roi: tuple[float, ...]) -> Any:
@@ -124,15 +118,10 @@ class SpatialSpace:
                 family = family_from_meshes(*self.meshes, opts,
                                             sources=(str(inner_ply), str(outer_ply)))
         else:
-            from scan2cage.geometry.cspace_mesh import cspace_family_from_meshes
+            from scan2cage.perception.cspace_volume import cspace_pieces
 
-            c_minus, c_plus = self.meshes
-            # CoACD sees C⁻ simplified by two voxels (its staircase is the grid's): it only steers
-            voxel = self.bounds.outer.grid.cell
-            family = cspace_family_from_meshes(
-                c_minus, self.bounds.outer.mesh(), self.r, opts, c_plus=c_plus,
-                steer_tolerance=_STEER_VOXELS * voxel / float(np.max(c_minus.extents)),
-                sources=(str(inner_ply), str(self.run.tmp / "bounds" / "outer.ply")))
+            family = cspace_pieces(self.bounds, *self.meshes, self.r, opts,
+                                   (str(inner_ply), str(self.run.tmp / "bounds" / "outer.ply")))
         if family.notes.get("outer", {}).get("method", "").startswith("CoACD"):
             self.run.warn("simplify", "C⁻ reaches outside P⁺ ⊕ B(r) (grown pieces): C⁺ was "
                                       "simplified from the voxel C⁺ mesh instead")
