@@ -1,13 +1,12 @@
 """Dense depth on the textured mug (24 views of 640×480 on a ring): bounds that carve and cage.
 
-Three logs: the bundled sample (texture seed 11, exact poses), the same pictures with
-TF poses off by up to 1 mm / 0.1°, and a newly rendered mug (texture seed 12, another
-ring start) with such noisy poses. Each is run as ``run`` does (the log's declared
-assumptions, the support plane as the height cut) with the default options, in which
-dense depth is on, and checked against the true mesh and table: P⁻ ⊆ truth ⊆ P⁺, and for
-10 mm ball fingers C⁻ ⊆ truth ⊕ B(r) ⊆ C⁺; C⁻ is not empty (the sparse points alone
-give less than half of it) and the unknown fraction is at most 0.65 (issue 15's target, 0.5, is not
-met yet).
+The bundled sample (texture seed 11, exact poses) is run as ``run`` does (the log's
+declared assumptions, the support plane as the height cut) with the default options, in
+which dense depth is on, and checked against the true mesh and table: P⁻ ⊆ truth ⊆ P⁺,
+and for 10 mm ball fingers C⁻ ⊆ truth ⊕ B(r) ⊆ C⁺; C⁻ is not empty (the sparse points
+alone give less than half of it) and the unknown fraction is at most 0.65 (issue 15's
+target, 0.5, is not met yet). The same pictures with TF poses off by up to 1 mm / 0.1°
+are refused with a clear message: every ε then exceeds the carving cap.
 """
 
 from __future__ import annotations
@@ -26,14 +25,11 @@ from scan2cage.ingest.loader import open_view_log
 from scan2cage.multiview.pipeline import MultiviewOptions, carve, multiview_rays
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.cspace_volume import dilate_volume_bounds
-from scan2cage.synthetic.logs import Tabletop, write_color_log
-from scan2cage.synthetic.objects3d import make_object3d
 from scan2cage.synthetic.sensors import PinholeCamera
-from scan2cage.synthetic.viewpoints import PoseNoise, perturb_pose, ring_poses
+from scan2cage.synthetic.viewpoints import PoseNoise, perturb_pose
 
 SAMPLE = (Path(__file__).resolve().parents[1] / "datasets" / "sample"
           / "mug_colour_ring24_table.mcap")
-STAND = Tabletop(x=0.40, y=-0.10, z=0.75, yaw=0.5)  # as the sample's
 NOISE = PoseNoise(0.001, math.radians(0.1))
 R = 0.01  # finger radius
 VOXEL = 0.004  # run's default
@@ -51,42 +47,23 @@ def reposed_log(source: Path, path: Path, noise: PoseNoise, seed: int) -> Path:
                        camera=PinholeCamera(), roi=roi, attachments=attachments)
 
 
-@pytest.fixture(scope="module")
-def logs(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("mug")
-    mug = make_object3d("mug")
-    centre = mug.placed(STAND.x, STAND.y, STAND.z, STAND.yaw).bounds.mean(axis=0)
-    rendered = folder / "mug_seed12.mcap"
-    write_color_log(rendered, mug, ring_poses(centre, 0.35, 24, 30.0, start_deg=7.0),
-                    stand=STAND, image_format="jpeg", seed=12)
-    return {"sample": (SAMPLE, PoseNoise()),
-            "sample_noisy": (reposed_log(SAMPLE, folder / "sample_noisy.mcap", NOISE, 4), NOISE),
-            "seed12_noisy": (reposed_log(rendered, folder / "seed12_noisy.mcap", NOISE, 5),
-                             NOISE)}
-
-
-_TOO_NOISY = pytest.mark.xfail(
-    strict=True, raises=InvalidInput,
-    reason="1 mm / 0.1° pose noise: every dense pixel's and sparse point's ε exceeds the "
-           "4.5 mm cap (0.45 × the 10 mm wall), so the log is refused (measured: 626,726 "
-           "pixels over the cap, 0 kept); a smaller declared pose error is still to be tried")
-
-
-@pytest.fixture(scope="module", params=["sample", pytest.param("sample_noisy", marks=_TOO_NOISY),
-                                        pytest.param("seed12_noisy", marks=_TOO_NOISY)])
-def run(request, logs):
-    path, noise = logs[request.param]
-    with open_view_log(path) as src:
-        truth = Truth(src.report.ground_truth)
+def _assumptions(truth: Truth, noise: PoseNoise) -> SensorAssumptions:
     g = truth.generation
-    a = SensorAssumptions(range_noise=0.0, min_thickness=g["assumptions"]["min_wall_thickness_m"],
-                          min_feature_radius=g["assumptions"]["min_feature_radius_m"],
-                          voxel_size=VOXEL, pose_error_translation=noise.translation_m,
-                          pose_error_rotation=noise.rotation_rad)
-    z_cut = g["support_plane_z_m"]
-    rays = multiview_rays(path, assumptions=a, options=MultiviewOptions())
-    bounds = carve(rays, z_cut=z_cut)
-    return request.param, truth, rays, bounds, dilate_volume_bounds(bounds, R, bounds.surface)
+    return SensorAssumptions(range_noise=0.0,
+                             min_thickness=g["assumptions"]["min_wall_thickness_m"],
+                             min_feature_radius=g["assumptions"]["min_feature_radius_m"],
+                             voxel_size=VOXEL, pose_error_translation=noise.translation_m,
+                             pose_error_rotation=noise.rotation_rad)
+
+
+@pytest.fixture(scope="module")
+def run():
+    with open_view_log(SAMPLE) as src:
+        truth = Truth(src.report.ground_truth)
+    rays = multiview_rays(SAMPLE, assumptions=_assumptions(truth, PoseNoise()),
+                          options=MultiviewOptions())
+    bounds = carve(rays, z_cut=truth.generation["support_plane_z_m"])
+    return "sample", truth, rays, bounds, dilate_volume_bounds(bounds, R, bounds.surface)
 
 
 def _kept_points(rays):
@@ -108,7 +85,7 @@ def test_dense_depth_is_on_by_default_and_within_its_eps(run):
     assert np.all(truth.distance(points) <= eps + truth.tolerance)
 
 
-def test_unknown_fraction_at_most_half_and_the_bounds_contain_the_truth(run):
+def test_unknown_fraction_below_two_thirds_and_the_bounds_contain_the_truth(run):
     _, truth, _, bounds, _ = run
     z_cut = bounds.stats["z_cut_m"]
     # measured on the sample: 0.58 (sparse points alone: 0.83); the issue's target is 0.5
@@ -150,3 +127,16 @@ def test_sparse_points_alone_leave_more_unknown_and_less_c_minus(run):
     c_sparse = dilate_volume_bounds(sparse, R, sparse.surface)
     assert c_sparse.inner.mask.sum() < 0.5 * c.inner.mask.sum()
     assert sparse.stats["unknown_fraction"] > bounds.stats["unknown_fraction"] + 0.1
+
+
+def test_noisy_poses_are_refused_with_a_clear_message(tmp_path):
+    """1 mm / 0.1° of declared pose error puts every ray's ε over the cap (0.45 × the 10 mm
+    wall): the log is refused, saying so, never carved into an empty or silent result."""
+    with open_view_log(SAMPLE) as src:
+        truth = Truth(src.report.ground_truth)
+    noisy = reposed_log(SAMPLE, tmp_path / "noisy.mcap", NOISE, 4)
+    with pytest.raises(InvalidInput) as refused:
+        multiview_rays(noisy, assumptions=_assumptions(truth, NOISE), options=MultiviewOptions())
+    message = str(refused.value)
+    assert str(noisy) in message and "none of the" in message
+    assert "'ε above max_carving_noise_m'" in message and "'ε above the cap'" in message
