@@ -35,6 +35,7 @@ from scan2cage.geometry.mesh import clean_mesh
 from scan2cage.geometry.polyhedron import box_polyhedron, hull_polyhedron, to_convex_polytope
 from scan2cage.geometry.simplify import (
     SimplifyOptions,
+    coacd_parts,
     family_from_meshes,
     inner_pieces,
     load_mesh_family,
@@ -225,3 +226,26 @@ def test_largest_gap_is_the_slit_a_point_finger_passes():
     apart = [box_polyhedron([0.1, 0.1, 0.1], [0.9, 0.9, 0.9]),
              box_polyhedron([1.6, 0.1, 0.1], [2.4, 0.9, 0.9])]
     assert largest_gap(two, apart, 1e-9) == (0.0, None)
+
+
+def test_coacd_is_steered_by_float32_vertices(monkeypatch):
+    """CoACD hangs in its triangulation on some exact float64 voxel meshes (the mug sample's
+    C⁻: over 20 minutes), so it sees the vertices rounded to float32; the parts only steer,
+    and the pieces are proved against the exact mesh (the tests above)."""
+    import scan2cage.geometry.simplify as simplify
+
+    coacd = simplify._import_coacd()
+    seen = []
+    real_mesh = coacd.Mesh
+
+    def spy(vertices, faces):
+        seen.append(np.asarray(vertices))
+        return real_mesh(vertices, faces)
+
+    monkeypatch.setattr(coacd, "Mesh", spy)
+    box = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
+    box.vertices += [100.0 + 1e-9, 0.1, 0.0]  # not float32-representable
+    coacd_parts(box, SimplifyOptions(max_convex_hull=1))
+    (vertices,) = seen
+    assert np.array_equal(vertices, vertices.astype(np.float32).astype(np.float64))
+    assert not np.array_equal(vertices, box.vertices)  # rounded, not the exact mesh

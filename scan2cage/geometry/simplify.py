@@ -108,7 +108,10 @@ def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.n
     """CoACD's parts of a clean solid (their vertices) and the seconds it took.
 
     The mesh is already manifold, so CoACD's remeshing pre-process is off. A large mesh is
-    simplified first (``SimplifyOptions.coacd_input_tolerance``); the parts only steer.
+    simplified first (``SimplifyOptions.coacd_input_tolerance``); the parts only steer, so
+    CoACD sees the vertices rounded to float32: on the exact (float64) voxel mesh of the
+    mug sample's C⁻ its triangulation (CDT ``intersectedTriangle``) ran for over 20 minutes
+    without end, on the rounded one it took 72 s.
 
     >>> sphere = trimesh.creation.icosphere(4)  # 5120 triangles
     >>> opts = SimplifyOptions(coacd_input_faces=1000, coacd_input_tolerance=0.01)
@@ -121,6 +124,7 @@ def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.n
     coacd.set_log_level("error")
     start = time.perf_counter()
     vertices, faces = _coacd_input(mesh, opts)
+    vertices = vertices.astype(np.float32).astype(np.float64)  # only steers: see above
     parts = coacd.run_coacd(coacd.Mesh(vertices, faces),
                             threshold=opts.threshold, max_convex_hull=opts.max_convex_hull,
                             seed=opts.seed, preprocess_mode="off", resolution=opts.resolution,
