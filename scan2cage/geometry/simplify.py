@@ -109,9 +109,10 @@ def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.n
 
     The mesh is already manifold, so CoACD's remeshing pre-process is off. A large mesh is
     simplified first (``SimplifyOptions.coacd_input_tolerance``); the parts only steer, so
-    CoACD sees the vertices rounded to float32: on the exact (float64) voxel mesh of the
-    mug sample's C⁻ its triangulation (CDT ``intersectedTriangle``) ran for over 20 minutes
-    without end, on the rounded one it took 72 s.
+    CoACD works on the mesh rounded to float32 (before that simplification): on the exact
+    (float64) voxel mesh of the mug sample's C⁻ its triangulation (CDT
+    ``intersectedTriangle``) ran for over 20 minutes without end, and rounding only the
+    simplified mesh still ran 8 minutes; rounded first, it took 66 s.
 
     >>> sphere = trimesh.creation.icosphere(4)  # 5120 triangles
     >>> opts = SimplifyOptions(coacd_input_faces=1000, coacd_input_tolerance=0.01)
@@ -123,8 +124,8 @@ def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.n
     coacd = _import_coacd()
     coacd.set_log_level("error")
     start = time.perf_counter()
-    vertices, faces = _coacd_input(mesh, opts)
-    vertices = vertices.astype(np.float32).astype(np.float64)  # only steers: see above
+    rounded = np.asarray(mesh.vertices, dtype=np.float32).astype(np.float64)  # see above
+    vertices, faces = _coacd_input(trimesh.Trimesh(rounded, mesh.faces, process=False), opts)
     parts = coacd.run_coacd(coacd.Mesh(vertices, faces),
                             threshold=opts.threshold, max_convex_hull=opts.max_convex_hull,
                             seed=opts.seed, preprocess_mode="off", resolution=opts.resolution,
