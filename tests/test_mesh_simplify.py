@@ -228,24 +228,35 @@ def test_largest_gap_is_the_slit_a_point_finger_passes():
     assert largest_gap(two, apart, 1e-9) == (0.0, None)
 
 
-def test_coacd_is_steered_by_float32_vertices(monkeypatch):
-    """CoACD hangs in its triangulation on some exact float64 voxel meshes (the mug sample's
-    C⁻: over 20 minutes), so it sees the vertices rounded to float32; the parts only steer,
-    and the pieces are proved against the exact mesh (the tests above)."""
+def test_coacd_is_steered_by_float32_vertices_first(monkeypatch):
+    """CoACD hangs or crashes on some meshes (the mug samples), so it runs in a child
+    process, first on the mesh rounded to float32, then on the exact one; the parts only
+    steer, and the pieces are proved against the exact mesh (the tests above)."""
     import scan2cage.geometry.simplify as simplify
 
-    coacd = simplify._import_coacd()
     seen = []
-    real_mesh = coacd.Mesh
 
-    def spy(vertices, faces):
+    def failing(vertices, faces, kwargs):
         seen.append(np.asarray(vertices))
-        return real_mesh(vertices, faces)
+        return None, "the CoACD process died (exit code -11)"
 
-    monkeypatch.setattr(coacd, "Mesh", spy)
+    monkeypatch.setattr(simplify, "_coacd_in_child", failing)
     box = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
     box.vertices += [100.0 + 1e-9, 0.1, 0.0]  # not float32-representable
-    coacd_parts(box, SimplifyOptions(max_convex_hull=1))
-    (vertices,) = seen
-    assert np.array_equal(vertices, vertices.astype(np.float32).astype(np.float64))
-    assert not np.array_equal(vertices, box.vertices)  # rounded, not the exact mesh
+    with pytest.raises(InvalidGeometry, match=r"rounded mesh: the CoACD process died.*exact mesh"):
+        coacd_parts(box, SimplifyOptions(max_convex_hull=1))
+    rounded, exact = seen
+    assert np.array_equal(rounded, rounded.astype(np.float32).astype(np.float64))
+    assert not np.array_equal(rounded, box.vertices) and np.array_equal(exact, box.vertices)
+
+
+def test_a_coacd_child_that_crashes_or_hangs_is_reported_not_waited_for(monkeypatch):
+    import scan2cage.geometry.simplify as simplify
+
+    box = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
+    v, f = np.asarray(box.vertices), np.asarray(box.faces)
+    parts, why = simplify._coacd_in_child(v, f, {"max_convex_hull": 1, "no_such_option": 1})
+    assert parts is None and "died (exit code 1)" in why
+    monkeypatch.setattr(simplify, "COACD_TIMEOUT_S", 0.01)
+    parts, why = simplify._coacd_in_child(v, f, {"max_convex_hull": 1})
+    assert parts is None and why == "no result after 0.01 s"

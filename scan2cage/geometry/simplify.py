@@ -108,11 +108,12 @@ def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.n
     """CoACD's parts of a clean solid (their vertices) and the seconds it took.
 
     The mesh is already manifold, so CoACD's remeshing pre-process is off. A large mesh is
-    simplified first (``SimplifyOptions.coacd_input_tolerance``); the parts only steer, so
-    CoACD works on the mesh rounded to float32 (before that simplification): on the exact
-    (float64) voxel mesh of the mug sample's C⁻ its triangulation (CDT
-    ``intersectedTriangle``) ran for over 20 minutes without end, and rounding only the
-    simplified mesh still ran 8 minutes; rounded first, it took 66 s.
+    simplified first (``SimplifyOptions.coacd_input_tolerance``); the parts only steer.
+    CoACD can hang or crash in its triangulation on some inputs (seen: the mug samples'
+    C⁻, an endless CDT ``intersectedTriangle`` on the exact mesh, a segfault on the same
+    scene's colour log with the mesh rounded to float32), so it runs in a child process
+    for at most ``COACD_TIMEOUT_S``: first on the mesh rounded to float32, then on the
+    exact mesh; when both fail the caller gets InvalidGeometry (``run`` then cages a slice).
 
     >>> sphere = trimesh.creation.icosphere(4)  # 5120 triangles
     >>> opts = SimplifyOptions(coacd_input_faces=1000, coacd_input_tolerance=0.01)
@@ -121,16 +122,60 @@ def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.n
     >>> len(coacd_parts(sphere, SimplifyOptions(max_convex_hull=1))[0])
     1
     """
+    start = time.perf_counter()
+    kwargs = {"threshold": opts.threshold, "max_convex_hull": opts.max_convex_hull,
+              "seed": opts.seed, "preprocess_mode": "off", "resolution": opts.resolution,
+              "mcts_iterations": opts.mcts_iterations}
+    failures = []
+    for rounded in (True, False):
+        vertices = np.asarray(mesh.vertices, dtype=np.float32 if rounded else float)
+        v, f = _coacd_input(trimesh.Trimesh(vertices.astype(float), mesh.faces, process=False),
+                            opts)
+        parts, why = _coacd_in_child(v, f, kwargs)
+        if parts is not None:
+            return parts, time.perf_counter() - start
+        failures.append(f"{'rounded' if rounded else 'exact'} mesh: {why}")
+    raise InvalidGeometry(f"CoACD failed on a mesh of {len(mesh.faces)} triangles ("
+                          + "; ".join(failures) + ")")
+
+
+#: Longest a CoACD run may take before it is stopped (seconds).
+COACD_TIMEOUT_S = 900.0
+
+
+def _coacd_child(conn, vertices: np.ndarray, faces: np.ndarray, kwargs: dict) -> None:
     coacd = _import_coacd()
     coacd.set_log_level("error")
-    start = time.perf_counter()
-    rounded = np.asarray(mesh.vertices, dtype=np.float32).astype(np.float64)  # see above
-    vertices, faces = _coacd_input(trimesh.Trimesh(rounded, mesh.faces, process=False), opts)
-    parts = coacd.run_coacd(coacd.Mesh(vertices, faces),
-                            threshold=opts.threshold, max_convex_hull=opts.max_convex_hull,
-                            seed=opts.seed, preprocess_mode="off", resolution=opts.resolution,
-                            mcts_iterations=opts.mcts_iterations)
-    return [np.asarray(v, dtype=float) for v, _ in parts], time.perf_counter() - start
+    parts = coacd.run_coacd(coacd.Mesh(vertices, faces), **kwargs)
+    conn.send([np.asarray(v, dtype=float) for v, _ in parts])
+    conn.close()
+
+
+def _coacd_in_child(vertices: np.ndarray, faces: np.ndarray,
+                    kwargs: dict) -> tuple[list[np.ndarray] | None, str]:
+    """CoACD's parts from a spawned process, or (None, why) if it crashed or timed out."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_coacd_child, args=(send, vertices, faces, kwargs))
+    child.start()
+    send.close()
+    try:
+        if receive.poll(COACD_TIMEOUT_S):
+            try:
+                return receive.recv(), ""
+            except EOFError:
+                pass
+        else:
+            return None, f"no result after {COACD_TIMEOUT_S:g} s"
+        child.join(5)
+        return None, f"the CoACD process died (exit code {child.exitcode})"
+    finally:
+        if child.is_alive():
+            child.kill()
+        child.join()
+        receive.close()
 
 
 def _coacd_input(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[np.ndarray, np.ndarray]:
