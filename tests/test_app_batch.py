@@ -22,7 +22,7 @@ from app_helpers import (
     write_truncated_log,
 )
 
-from scan2cage.app.batch import expected_seconds, run_batch
+from scan2cage.app.batch import expected_seconds, print_summary, run_batch
 from scan2cage.app.config import settings_from
 from scan2cage.cli import main
 from scan2cage.output import MARKER
@@ -109,6 +109,35 @@ def test_a_rerun_keeps_finished_results_and_retries_failures(mixed):
     states = {r["object"]: r["state"] for r in summary.rows}
     assert states["sub__dumbbell_0"] == "computed" and states["dumbbell_0"] == "up to date"
     assert summary.exit_code == 1
+
+
+def test_folders_a_log_no_longer_produces_leave_the_report(good_logs, tmp_path, capsys):
+    """A scene counted as two objects once and one now: its ``__objectK`` folders go (they
+    would stay in the dataset report as results of objects that no longer exist); another
+    dataset's results in the same output, and a look-alike name from another log, stay."""
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    shutil.copy(good_logs[0], folder / "scene.mcap")
+    out = tmp_path / "out"
+    settings = settings_from({"voxel_size": FAST["voxel_size"]})
+    run_batch(folder, out, settings)
+    objects = out / "objects"
+    for k in (1, 2):  # what an earlier count of two would have written
+        shutil.copytree(objects / "scene", objects / f"scene__object{k}")
+    shutil.copytree(objects / "scene", objects / "other_dataset")
+    doc = json.loads((objects / "scene" / "result.json").read_text())
+    (objects / "scene__object3").mkdir()
+    (objects / "scene__object3" / "result.json").write_text(json.dumps(
+        {**doc, "log": "elsewhere/other.mcap"}))
+    summary = run_batch(folder, out, settings)
+    assert sorted(p.name for p in objects.iterdir() if not p.name.startswith(".")) == [
+        "other_dataset", "scene", "scene__object3"]
+    assert summary.counts["stale_removed"] == 2
+    assert [r["state"] for r in summary.rows] == ["up to date"]
+    listed = {r["object"] for r in json.loads((out / "summary.json").read_text())["objects"]}
+    assert "scene__object1" not in listed and "scene__object2" not in listed
+    print_summary(summary)
+    assert "removed 2 object folders" in capsys.readouterr().out
 
 
 def _start_batch(folder: Path, out: Path, jobs: int) -> subprocess.Popen:

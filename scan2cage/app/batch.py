@@ -12,7 +12,8 @@ no ``--roi`` or ``--object``) whose scene holds K > 1 objects on its support
 plane is K objects, ``<log>__object1`` … ``<log>__objectK`` (largest first, the
 numbering of ``run --object K``), each with its object number in its settings;
 the count is kept in ``OUT/.scenes/`` by the log's fingerprint, so a rerun
-does not search the scene again. A result is up to date when its fingerprint (input bytes,
+does not search the scene again; when the count changes, the folders the log no longer
+produces are removed. A result is up to date when its fingerprint (input bytes,
 settings, scan2cage version) matches and it did not fail. A failing log
 becomes a failure row; a worker that dies becomes one too. Local workers
 run their libraries single-threaded (parallelism is across objects); the
@@ -23,10 +24,12 @@ starts last. The dataset report is written at the end.
 from __future__ import annotations
 
 import fcntl
+import glob
 import hashlib
 import json
 import multiprocessing
 import os
+import re
 import shutil
 import signal
 import sys
@@ -232,6 +235,40 @@ def _stored_row(out_root: Path, name: str, state: str) -> dict[str, Any]:
     return _row(doc, name, state)
 
 
+def _remove_stale(out_root: Path, logs: list[tuple[str, Path]],
+                  items: dict[str, Any]) -> list[str]:
+    """Remove the folders a log of this batch wrote under a name it no longer gets (its
+    scene's object count changed: ``<log>`` became ``<log>__object1…K`` or back); the names.
+
+    A folder counts only when its name is the log's own or one of its ``__objectK`` names
+    and its result names a log of the same file name, so another dataset's results in the
+    same output are kept. Each is removed under its lock (a concurrent batch may write it).
+    """
+    objects = out_root / "objects"
+    removed = []
+    for name, path in logs:
+        own = re.compile(re.escape(name) + r"(__object\d+(-[0-9a-f]{8})?)?")
+        for folder in sorted(objects.glob(glob.escape(name) + "*")):
+            if folder.name in items or not own.fullmatch(folder.name):
+                continue
+            if _stored_log_name(folder / "result.json") != path.name:
+                continue
+            with _object_lock(out_root, folder.name):
+                shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder.name)
+    return removed
+
+
+def _stored_log_name(result_json: Path) -> str | None:
+    """The file name of the log a stored result was computed from, None if unreadable."""
+    try:
+        doc = json.loads(result_json.read_text())
+    except (OSError, ValueError):
+        return None
+    return Path(doc["log"]).name if isinstance(doc, dict) and isinstance(doc.get("log"), str) \
+        else None
+
+
 def _clean_leftovers(objects: Path, name: str) -> None:
     """Temporary folders of this object left by a killed run (called under its lock)."""
     for old in objects.glob(temp_prefix(name, "old") + "*"):  # killed inside commit_dir:
@@ -364,6 +401,7 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
     todo = []
     items = batch_objects(logs, settings, {name: fingerprint(path, settings)
                                            for name, path in logs}, out)
+    stale = _remove_stale(out, logs, items)
     for name, (path, _, fp) in items.items():
         if _up_to_date(out / "objects" / name / "result.json", fp):
             rows[name] = _stored_row(out, name, "up to date")
@@ -391,7 +429,8 @@ def run_batch(root: str | Path, out_dir: str | Path, settings: dict[str, Any], *
               "up_to_date": sum(r["state"] == "up to date" for r in ordered),
               "ok": sum(r["status"] == "ok" for r in ordered),
               "failed": sum(r["status"] == "failed" for r in ordered),
-              "audit_failed": sum(r["status"] == "audit_failed" for r in ordered)}
+              "audit_failed": sum(r["status"] == "audit_failed" for r in ordered),
+              "stale_removed": len(stale)}
     from scan2cage.report.dataset_report import write_dataset_report
 
     index = write_dataset_report(out)
@@ -507,4 +546,7 @@ def print_summary(summary: BatchSummary, stream: Any = None) -> None:
     for r in summary.rows:
         if r["status"] != "ok":
             print(f"  {r['status']}: {r['object']}: {r['note']}", file=stream)
+    if c.get("stale_removed"):
+        print(f"  removed {c['stale_removed']} object folders that their logs no longer "
+              f"produce (a scene's object count changed)", file=stream)
     print(f"dataset report: {summary.index}", file=stream)
