@@ -32,7 +32,7 @@ from scan2cage.geometry.containment import (
     winding_numbers,
 )
 from scan2cage.geometry.mesh import clean_mesh
-from scan2cage.geometry.polyhedron import box_polyhedron, hull_polyhedron, to_convex_polytope
+from scan2cage.geometry.polytope import ConvexPolytope
 from scan2cage.geometry.simplify import (
     SimplifyOptions,
     coacd_parts,
@@ -91,7 +91,7 @@ def test_notes_report_volume_given_up(families, name):
     assert max(len(p.b) for p in family.inner + family.outer) <= opts.max_facets
     assert notes["coacd"]["seconds"] > 0 and notes["exact_shape"] and not family.exact
     gap, between = largest_gap(np.asarray(family.inner_shape.triangles),
-                               [_as_polyhedron(p) for p in family.inner], 1e-9)
+                               list(family.inner), 1e-9)
     assert notes["inner"]["largest_gap"] == gap and notes["inner"]["largest_gap_between"] == between
 
 
@@ -115,7 +115,7 @@ def test_coverage_is_repaired_when_the_parts_miss_the_mesh():
     half = mesh.vertices[mesh.vertices[:, 0] < 0]
     for parts in ([], [half], [0.8 * mesh.vertices]):
         pieces, stats = outer_pieces(mesh, parts, opts)
-        _outer_covers(mesh, tuple(to_convex_polytope(p) for p in pieces), rng)
+        _outer_covers(mesh, tuple(pieces), rng)
         assert stats["coverage_rounds"] >= 2
 
 
@@ -126,7 +126,7 @@ def test_inner_piece_is_carved_out_of_a_hull_that_bridges_the_cavity():
     corners = np.array([[(hi if (k >> i) & 1 else lo)[i] for i in range(3)] for k in range(8)])
     pieces, _ = inner_pieces(mesh, [corners], SimplifyOptions())
     assert len(pieces) == 1 and pieces[0].vertices.shape[0] >= 4
-    _inner_inside(mesh, (to_convex_polytope(pieces[0]),), np.random.default_rng(4))
+    _inner_inside(mesh, (pieces[0],), np.random.default_rng(4))
 
 
 def test_containment_is_proved_not_sampled():
@@ -134,25 +134,25 @@ def test_containment_is_proved_not_sampled():
     # inside the mug; a slab within the floor is
     mesh, _ = clean_mesh(mug())
     tris = np.asarray(mesh.triangles)
-    across = box_polyhedron([-0.47, -0.02, 0.2], [0.47, 0.02, 0.22])
+    across = ConvexPolytope.box([-0.47, -0.02, 0.2], [0.47, 0.02, 0.22])
     assert (winding_numbers(tris, across.vertices) > 0.5).all()
     assert mesh.contains(across.vertices).all()
     assert not polyhedron_in_solid(tris, across, 1e-6)
-    floor = box_polyhedron([-0.3, -0.3, -0.48], [0.3, 0.3, -0.42])
+    floor = ConvexPolytope.box([-0.3, -0.3, -0.48], [0.3, 0.3, -0.42])
     assert polyhedron_in_solid(tris, floor, 1e-6)
-    in_cavity = box_polyhedron([-0.1, -0.1, 0.0], [0.1, 0.1, 0.2])
+    in_cavity = ConvexPolytope.box([-0.1, -0.1, 0.0], [0.1, 0.1, 0.2])
     assert not polyhedron_in_solid(tris, in_cavity, 1e-6)
 
 
 def test_hull_of_solid_in_a_region_is_exact():
     # unit cube ∩ [0.5, 2]³ is [0.5, 1]³: its hull from clipped triangles and inside corners
     tris = np.asarray(box_mesh([0, 0, 0], [1, 1, 1]).triangles)
-    pts = solid_hull_points(tris, box_polyhedron([0.5, 0.5, 0.5], [2, 2, 2]))
-    hull = hull_polyhedron(pts)
+    pts = solid_hull_points(tris, ConvexPolytope.box([0.5, 0.5, 0.5], [2, 2, 2]))
+    hull = ConvexPolytope.from_points(pts)
     assert np.allclose(hull.vertices.min(axis=0), 0.5) and np.allclose(hull.vertices.max(axis=0), 1)
-    assert len(solid_hull_points(tris, box_polyhedron([2, 2, 2], [3, 3, 3]))) == 0
+    assert len(solid_hull_points(tris, ConvexPolytope.box([2, 2, 2], [3, 3, 3]))) == 0
     # a region wholly inside contributes its own corners
-    inside = solid_hull_points(tris, box_polyhedron([0.2, 0.2, 0.2], [0.4, 0.4, 0.4]))
+    inside = solid_hull_points(tris, ConvexPolytope.box([0.2, 0.2, 0.2], [0.4, 0.4, 0.4]))
     assert len(inside) == 8
 
 
@@ -179,12 +179,6 @@ def test_bad_options_are_rejected(tmp_path):
         SimplifyOptions(margin=0)
 
 
-def _as_polyhedron(p):
-    from scan2cage.geometry.polyhedron import Polyhedron
-
-    return Polyhedron(p.A, p.b, p.vertices)
-
-
 def _prism(section: np.ndarray, x0: float, x1: float) -> np.ndarray:
     return np.array([[x, *q] for x in (x0, x1) for q in section])
 
@@ -204,7 +198,7 @@ def test_pieces_reach_across_cuts_far_from_the_joint():
     assert stats["largest_gap"] == 0.0 and stats["largest_gap_between"] is None
     bar = min(pieces, key=lambda p: np.ptp(p.vertices[:, 1]))
     assert bar.vertices[:, 0].min() < -0.5 and bar.vertices[:, 0].max() > 0.5
-    _inner_inside(mesh, tuple(to_convex_polytope(p) for p in pieces), np.random.default_rng(5))
+    _inner_inside(mesh, tuple(pieces), np.random.default_rng(5))
 
 
 def test_largest_gap_is_the_slit_a_point_finger_passes():
@@ -212,19 +206,19 @@ def test_largest_gap_is_the_slit_a_point_finger_passes():
     mesh, _ = clean_mesh(bar_between_heads(3))
     tris = np.asarray(mesh.triangles)
     lo, hi = [-0.7, -0.6, -0.6], [-0.5, 0.6, 0.6]
-    heads = [box_polyhedron(lo, hi), box_polyhedron(-np.array(hi), -np.array(lo))]
+    heads = [ConvexPolytope.box(lo, hi), ConvexPolytope.box(-np.array(hi), -np.array(lo))]
     section = 0.99 * np.array([[0, 0.2], [-0.1732, -0.1], [0.1732, -0.1]])
-    short = hull_polyhedron(_prism(section, -0.4988, 0.4988))
+    short = ConvexPolytope.from_points(_prism(section, -0.4988, 0.4988))
     gap, between = largest_gap(tris, [heads[0], short, heads[1]], 1e-9)
     # (the heads, 1 apart, are no neighbours: the bar's piece lies between them)
     assert gap == pytest.approx(1.2e-3, rel=1e-9) and between in ((0, 1), (1, 2))
-    touching = hull_polyhedron(_prism(section, -0.5, 0.5))
+    touching = ConvexPolytope.from_points(_prism(section, -0.5, 0.5))
     assert largest_gap(tris, [heads[0], touching, heads[1]], 1e-9) == (0.0, None)
     # pieces apart across air (the gap leaves the solid) are not a slit inside it
     two = np.asarray(trimesh.boolean.union([box_mesh([0, 0, 0], [1, 1, 1]),
                                             box_mesh([1.5, 0, 0], [2.5, 1, 1])]).triangles)
-    apart = [box_polyhedron([0.1, 0.1, 0.1], [0.9, 0.9, 0.9]),
-             box_polyhedron([1.6, 0.1, 0.1], [2.4, 0.9, 0.9])]
+    apart = [ConvexPolytope.box([0.1, 0.1, 0.1], [0.9, 0.9, 0.9]),
+             ConvexPolytope.box([1.6, 0.1, 0.1], [2.4, 0.9, 0.9])]
     assert largest_gap(two, apart, 1e-9) == (0.0, None)
 
 

@@ -16,7 +16,7 @@ from shapely.geometry import LineString, Polygon, box
 from shapes import dumbbell, star, u_shape
 
 from scan2cage.geometry.planar import family_from_polygons
-from scan2cage.geometry.polyhedron import nearest_points
+from scan2cage.geometry.polytope import nearest_points
 
 RNG = np.random.default_rng(7)
 SHAPES = {

@@ -15,7 +15,6 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection
 from scan2cage.cells.spatial import REL_TOL, build_spatial_complex, shared_facets
 from scan2cage.errors import InvalidGeometry
 from scan2cage.geometry.family import ShapeFamily
-from scan2cage.geometry.polyhedron import box_polyhedron, hull_polyhedron
 from scan2cage.geometry.polytope import ConvexPolytope
 from scan2cage.geometry.simplify import family_from_meshes
 
@@ -125,13 +124,14 @@ def test_a_sliver_cell_a_few_tolerances_wide_shares_its_facets():
     # 3e-9 wide between two boxes touches both in a triangle of positive area
     # (the mug's complex has such a cell); missing it drops escape edges
     tri = np.array([[0.5, 0.5], [0.6, 0.5], [0.6, 0.5 + 3e-9]])
-    sliver = hull_polyhedron(np.array([[x, y, z] for x, y in tri for z in (1.0, 1.1)]))
-    cells = [box_polyhedron([0, 0, 0], [1, 1, 1]), sliver, box_polyhedron([0, 0, 1.1], [1, 1, 2])]
+    sliver = ConvexPolytope.from_points(np.array([[x, y, z] for x, y in tri for z in (1.0, 1.1)]))
+    cells = [ConvexPolytope.box([0, 0, 0], [1, 1, 1]), sliver,
+             ConvexPolytope.box([0, 0, 1.1], [1, 1, 2])]
     pairs, polygons = shared_facets(cells, 1e-9)
     assert pairs.tolist() == [[0, 1], [1, 2]]
     for (a, b), ring in zip(pairs, polygons, strict=True):  # inside both closed cells
         for c in (cells[a], cells[b]):
-            assert (ring @ c.normals.T - c.offsets).max() <= 1e-15
+            assert (ring @ c.A.T - c.b).max() <= 1e-15
 
 
 def test_box_minus_one_cube_is_six_slabs():

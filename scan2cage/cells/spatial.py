@@ -20,14 +20,6 @@ from scipy.spatial import ConvexHull, QhullError
 from scan2cage.cage.complex import CellComplex
 from scan2cage.errors import InvalidGeometry
 from scan2cage.geometry.family import BOX_MARGIN, ShapeFamily
-from scan2cage.geometry.polyhedron import (
-    Polyhedron,
-    box_polyhedron,
-    face_polygon,
-    polyhedron_volume,
-    split_polyhedron,
-    to_convex_polytope,
-)
 from scan2cage.geometry.polytope import ConvexPolytope
 
 __all__ = ["REL_TOL", "build_spatial_complex", "shared_facets"]
@@ -54,40 +46,34 @@ def build_spatial_complex(family: ShapeFamily, margin: float = BOX_MARGIN, *,
         raise InvalidGeometry(f"the spatial complex needs a 3D family, got {family.dimension}D")
     box = family.padded_box(margin)
     tol = REL_TOL * float(np.max(box[1] - box[0]))
-    inner = [_as_polyhedron(p) for p in family.inner]
-    outer = [_as_polyhedron(p) for p in family.outer]
-    cells, inside = _partition(box_polyhedron(box[0], box[1]), inner, outer, tol)
+    cells, inside = _partition(ConvexPolytope.box(box[0], box[1]), list(family.inner),
+                               list(family.outer), tol)
     if merge:
         cells, inside = _merge(cells, inside, tol)
     facet_cells, facet_vertices = shared_facets(cells, tol)
-    return CellComplex(3, tuple(to_convex_polytope(c) for c in cells), np.array(inside, dtype=bool),
+    return CellComplex(3, tuple(cells), np.array(inside, dtype=bool),
                        facet_cells, facet_vertices, box, family.scale)
 
 
-def _as_polyhedron(p: ConvexPolytope) -> Polyhedron:
-    return Polyhedron(np.asarray(p.A, dtype=float), np.asarray(p.b, dtype=float),
-                      np.asarray(p.vertices, dtype=float))
-
-
-def _relation(region: Polyhedron, piece: Polyhedron, tol: float) -> int | np.ndarray:
+def _relation(region: ConvexPolytope, piece: ConvexPolytope, tol: float) -> int | np.ndarray:
     """_OUT (interiors disjoint), _IN (region inside piece) or the piece planes cutting it."""
-    side = region.vertices @ piece.normals.T - piece.offsets
+    side = region.vertices @ piece.A.T - piece.b
     lo, hi = side.min(axis=0), side.max(axis=0)
     if (lo >= -tol).any():
         return _OUT
     if (hi <= tol).all():
         return _IN
-    if ((piece.vertices @ region.normals.T - region.offsets).min(axis=0) >= -tol).any():
+    if ((piece.vertices @ region.A.T - region.b).min(axis=0) >= -tol).any():
         return _OUT
     return np.nonzero(hi > tol)[0]
 
 
-def _partition(box: Polyhedron, inner: list[Polyhedron], outer: list[Polyhedron],
-               tol: float) -> tuple[list[Polyhedron], list[bool]]:
+def _partition(box: ConvexPolytope, inner: list[ConvexPolytope], outer: list[ConvexPolytope],
+               tol: float) -> tuple[list[ConvexPolytope], list[bool]]:
     """BSP leaves outside P⁻ and whether each is inside P⁺ (module docstring)."""
-    areas = {id(p): np.array([_facet_area(p, f, tol) for f in range(len(p.offsets))])
+    areas = {id(p): np.array([_facet_area(p, f, tol) for f in range(len(p.b))])
              for p in inner + outer}
-    cells: list[Polyhedron] = []
+    cells: list[ConvexPolytope] = []
     inside: list[bool] = []
     # (region, live P⁻ pieces, live P⁺ pieces, region known to be inside P⁺)
     stack = [(box, list(range(len(inner))), list(range(len(outer))), False)]
@@ -106,19 +92,19 @@ def _partition(box: Polyhedron, inner: list[Polyhedron], outer: list[Polyhedron]
         # settle P⁺ first: P⁻ planes then only cut regions already inside P⁺
         others = [q for q, _ in inner_cuts] if outer_cuts else []
         normal, offset = _choose_plane(outer_cuts or inner_cuts, others, areas, tol)
-        for half in split_polyhedron(region, normal, offset, tol):
+        for half in region.split(normal, offset, tol):
             if half is not None:
                 stack.append((half, inner_live, outer_live, in_outer))
     return cells, inside
 
 
-def _facet_area(poly: Polyhedron, f: int, tol: float) -> float:
-    ring = face_polygon(poly, f, tol)
+def _facet_area(poly: ConvexPolytope, f: int, tol: float) -> float:
+    ring = poly.face_polygon(f, tol)
     return float(np.linalg.norm(np.cross(ring - ring[0], np.roll(ring, -1, axis=0) - ring[0])
                                 .sum(axis=0)) / 2)
 
 
-def _live(region: Polyhedron, pieces: list[Polyhedron], ids: list[int], tol: float):
+def _live(region: ConvexPolytope, pieces: list[ConvexPolytope], ids: list[int], tol: float):
     """The pieces whose interior meets ``region`` and their planes that cut it, or
     (None, None) when ``region`` lies inside one of them."""
     live, cuts = [], []
@@ -133,12 +119,12 @@ def _live(region: Polyhedron, pieces: list[Polyhedron], ids: list[int], tol: flo
     return live, cuts
 
 
-def _choose_plane(cuts: list[tuple[Polyhedron, np.ndarray]], others: list[Polyhedron],
+def _choose_plane(cuts: list[tuple[ConvexPolytope, np.ndarray]], others: list[ConvexPolytope],
                   areas: dict[int, np.ndarray], tol: float) -> tuple[np.ndarray, float]:
     """The cutting plane that splits the fewest other live pieces (``others`` count too),
     the largest facet among those."""
-    normals = np.vstack([piece.normals[f] for piece, f in cuts])
-    offsets = np.concatenate([piece.offsets[f] for piece, f in cuts])
+    normals = np.vstack([piece.A[f] for piece, f in cuts])
+    offsets = np.concatenate([piece.b[f] for piece, f in cuts])
     area = np.concatenate([areas[id(piece)][f] for piece, f in cuts])
     owner = np.repeat(np.arange(len(cuts)), [len(f) for _, f in cuts])
     split = np.zeros(len(offsets), dtype=np.int64)
@@ -149,8 +135,8 @@ def _choose_plane(cuts: list[tuple[Polyhedron, np.ndarray]], others: list[Polyhe
     return normals[best], float(offsets[best])
 
 
-def _merge(cells: list[Polyhedron], inside: list[bool], tol: float
-           ) -> tuple[list[Polyhedron], list[bool]]:
+def _merge(cells: list[ConvexPolytope], inside: list[bool], tol: float
+           ) -> tuple[list[ConvexPolytope], list[bool]]:
     """Greedily merge neighbouring cells with the same label whose union is convex."""
     pairs, _ = shared_facets(cells, tol)
     neighbours: dict[int, set[int]] = {i: set() for i in range(len(cells))}
@@ -158,7 +144,7 @@ def _merge(cells: list[Polyhedron], inside: list[bool], tol: float
         neighbours[int(a)].add(int(b))
         neighbours[int(b)].add(int(a))
     alive = dict(enumerate(cells))
-    volume = {i: polyhedron_volume(c, tol) for i, c in alive.items()}
+    volume = {i: c.volume(tol) for i, c in alive.items()}
     changed = True
     while changed:
         changed = False
@@ -184,48 +170,52 @@ def _merge(cells: list[Polyhedron], inside: list[bool], tol: float
     return [alive[i] for i in keep], [inside[i] for i in keep]
 
 
-def _convex_union(a: Polyhedron, b: Polyhedron, volume: float, tol: float) -> Polyhedron | None:
-    """a ∪ b as one polyhedron when it is convex, else None.
+def _convex_union(p: ConvexPolytope, q: ConvexPolytope, volume: float,
+                  tol: float) -> ConvexPolytope | None:
+    """p ∪ q as one polytope when it is convex, else None.
 
-    Q, the intersection of the planes of a and b that hold for both, contains a ∪ b; the
-    union is convex iff Q's part on a's side of their common plane lies in a and the rest
-    in b (convex parts: their vertices decide).
+    Q, the intersection of the planes of p and q that hold for both, contains p ∪ q; the
+    union is convex iff Q's part on p's side of their common plane lies in p and the rest
+    in q (convex parts: their vertices decide).
     """
-    points = np.vstack([a.vertices, b.vertices])
+    points = np.vstack([p.vertices, q.vertices])
     try:
         if ConvexHull(points).volume > volume * (1 + 1e-6):
             return None  # clearly not convex
     except QhullError:
         return None
-    common = np.nonzero((np.abs(a.normals[:, None] + b.normals[None]).max(axis=2) < 1e-9)
-                        & (np.abs(a.offsets[:, None] + b.offsets[None]) <= tol))[0]
+    common = np.nonzero((np.abs(p.A[:, None] + q.A[None]).max(axis=2) < 1e-9)
+                        & (np.abs(p.b[:, None] + q.b[None]) <= tol))[0]
     if len(common) == 0:
         return None
-    normals = np.vstack([a.normals, b.normals])
-    offsets = np.concatenate([a.offsets, b.offsets])
+    normals = np.vstack([p.A, q.A])
+    offsets = np.concatenate([p.b, q.b])
     valid = (points @ normals.T - offsets).max(axis=0) <= tol
     pad = 1e3 * tol
-    region: Polyhedron | None = box_polyhedron(points.min(axis=0) - pad, points.max(axis=0) + pad)
+    region: ConvexPolytope | None = ConvexPolytope.box(points.min(axis=0) - pad,
+                                                       points.max(axis=0) + pad)
     for n, c in zip(normals[valid], offsets[valid], strict=True):
-        region, _ = split_polyhedron(region, n, float(c), tol)
+        region, _ = region.split(n, float(c), tol)
         if region is None:
             return None
     if (np.abs(region.vertices[:, None, :] - (points.min(axis=0) - pad)) <= tol).any() or (
             np.abs(region.vertices[:, None, :] - (points.max(axis=0) + pad)) <= tol).any():
         return None  # Q reaches the padding box: unbounded by the valid planes
     f = common[0]
-    below, above = split_polyhedron(region, a.normals[f], float(a.offsets[f]), tol)
-    for part, cell in ((below, a), (above, b)):
-        if part is None or (part.vertices @ cell.normals.T - cell.offsets).max() > 10 * tol:
+    below, above = region.split(p.A[f], float(p.b[f]), tol)
+    for part, cell in ((below, p), (above, q)):
+        if part is None or (part.vertices @ cell.A.T - cell.b).max() > 10 * tol:
             return None
     return region
 
 
-def shared_facets(cells: list[Polyhedron], tol: float) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+def shared_facets(cells: list[ConvexPolytope],
+                  tol: float) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
     """Pairs of cells (a < b) that share a facet of positive area, and that facet's vertices.
 
-    >>> halves = [box_polyhedron([0, 0, 0], [1, 1, 1]), box_polyhedron([1, 0, 0], [2, 1, 1]),
-    ...           box_polyhedron([0, 0, 1], [1, 1, 2])]
+    >>> halves = [ConvexPolytope.box([0, 0, 0], [1, 1, 1]),
+    ...           ConvexPolytope.box([1, 0, 0], [2, 1, 1]),
+    ...           ConvexPolytope.box([0, 0, 1], [1, 1, 2])]
     >>> pairs, polygons = shared_facets(halves, 1e-9)
     >>> pairs.tolist(), [len(p) for p in polygons]
     ([[0, 1], [0, 2]], [4, 4])
@@ -247,22 +237,22 @@ def shared_facets(cells: list[Polyhedron], tol: float) -> tuple[np.ndarray, tupl
     return np.array(pairs, dtype=np.int64).reshape(-1, 2), tuple(polygons)
 
 
-def _shared_polygon(a: Polyhedron, b: Polyhedron, tol: float) -> np.ndarray | None:
-    """a's facet on a plane b has facing the other way, clipped exactly to b (None if no area).
+def _shared_polygon(p: ConvexPolytope, q: ConvexPolytope, tol: float) -> np.ndarray | None:
+    """p's facet on a plane q has facing the other way, clipped exactly to q (None if no area).
 
     The polygon handed to the solver must lie in both closed cells, so the clip keeps no
-    point outside b's planes (only rounding). The area test must accept every contact that
+    point outside q's planes (only rounding). The area test must accept every contact that
     either cell could have across a facet: BSP cells are only guaranteed to be thicker than
     ``tol``, so a genuine contact can be a sliver a few ``tol`` wide (the mug's complex has
     one 2.3 ``tol`` wide). So a contact counts unless it is thinner than rounding
     (``_MIN_WIDTH`` × ``tol``); an edge contact listed by rounding only adds a roadmap edge
     through a real path, which can lower d* but never raise it.
     """
-    opposite = np.abs(a.normals[:, None] + b.normals[None]).max(axis=2) < 1e-9
-    opposite &= np.abs(a.offsets[:, None] + b.offsets[None]) <= tol
+    opposite = np.abs(p.A[:, None] + q.A[None]).max(axis=2) < 1e-9
+    opposite &= np.abs(p.b[:, None] + q.b[None]) <= tol
     for fa, fb in zip(*np.nonzero(opposite), strict=True):
-        others = np.arange(len(b.offsets)) != fb
-        ring = _clip_ring(face_polygon(a, fa, tol), b.normals[others], b.offsets[others])
+        others = np.arange(len(q.b)) != fb
+        ring = _clip_ring(p.face_polygon(fa, tol), q.A[others], q.b[others])
         ring = _dedup_ring(ring, _MIN_WIDTH * tol)
         if len(ring) < 3:
             continue

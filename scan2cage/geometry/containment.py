@@ -21,7 +21,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from scan2cage.geometry.polyhedron import Polyhedron, nearest_points
+from scan2cage.geometry.polytope import ConvexPolytope, nearest_points
 
 __all__ = [
     "clip_triangles",
@@ -122,36 +122,34 @@ def clip_triangles(
                         np.ascontiguousarray(offsets, dtype=float))
 
 
-def triangles_meeting(triangles: np.ndarray, poly: Polyhedron, grow: float) -> np.ndarray:
+def triangles_meeting(triangles: np.ndarray, poly: ConvexPolytope, grow: float) -> np.ndarray:
     """Indices of the triangles that meet ``poly`` grown by ``grow`` (its planes moved out).
 
     Cheap rejections first (a triangle wholly beyond one plane), then exact clipping.
 
-    >>> from scan2cage.geometry.polyhedron import box_polyhedron
     >>> tris = np.array([[[0.5, 0.5, 2], [3, 0.5, 2], [0.5, 3, 2.0]],    # above the box
     ...                  [[0.5, 0.5, 0.5], [3, 0.5, 0.5], [0.5, 3, 0.5]]])  # through it
-    >>> triangles_meeting(tris, box_polyhedron(np.zeros(3), np.ones(3)), 0.0).tolist()
+    >>> triangles_meeting(tris, ConvexPolytope.box(np.zeros(3), np.ones(3)), 0.0).tolist()
     [1]
     """
-    offsets = poly.offsets + grow
-    side = np.einsum("tvk,fk->tvf", triangles, poly.normals) - offsets  # (t, 3, F)
+    offsets = poly.b + grow
+    side = np.einsum("tvk,fk->tvf", triangles, poly.A) - offsets  # (t, 3, F)
     candidates = np.nonzero(~(side.min(axis=1) > 0).any(axis=1))[0]
     if len(candidates) == 0:
         return candidates
-    _, counts = clip_triangles(triangles[candidates], poly.normals, offsets)
+    _, counts = clip_triangles(triangles[candidates], poly.A, offsets)
     return candidates[counts > 0]
 
 
-def polyhedron_in_solid(triangles: np.ndarray, poly: Polyhedron, margin: float) -> bool:
+def polyhedron_in_solid(triangles: np.ndarray, poly: ConvexPolytope, margin: float) -> bool:
     """Proof that ``poly`` lies in the solid: no triangle meets it grown by ``margin``, and its
     centroid is inside. ``margin`` (≫ rounding) keeps the answer robust.
 
     >>> import trimesh
-    >>> from scan2cage.geometry.polyhedron import box_polyhedron
     >>> cube = np.asarray(trimesh.creation.box().triangles)  # [-0.5, 0.5]³
-    >>> polyhedron_in_solid(cube, box_polyhedron(np.full(3, -0.4), np.full(3, 0.4)), 1e-6)
+    >>> polyhedron_in_solid(cube, ConvexPolytope.box(np.full(3, -0.4), np.full(3, 0.4)), 1e-6)
     True
-    >>> polyhedron_in_solid(cube, box_polyhedron(np.full(3, -0.4), np.full(3, 0.6)), 1e-6)
+    >>> polyhedron_in_solid(cube, ConvexPolytope.box(np.full(3, -0.4), np.full(3, 0.6)), 1e-6)
     False
     """
     if len(triangles_meeting(triangles, poly, margin)):
@@ -159,7 +157,7 @@ def polyhedron_in_solid(triangles: np.ndarray, poly: Polyhedron, margin: float) 
     return bool(winding_numbers(triangles, poly.centroid()[None])[0] > 0.5)
 
 
-def solid_hull_points(triangles: np.ndarray, poly: Polyhedron) -> np.ndarray:
+def solid_hull_points(triangles: np.ndarray, poly: ConvexPolytope) -> np.ndarray:
     """Points whose convex hull is hull(solid ∩ poly): clipped triangle vertices and the
     vertices of ``poly`` inside the solid (see module docstring). Empty when they do not meet.
 
@@ -167,15 +165,14 @@ def solid_hull_points(triangles: np.ndarray, poly: Polyhedron) -> np.ndarray:
     ever adds points (a larger hull).
 
     >>> import trimesh
-    >>> from scan2cage.geometry.polyhedron import box_polyhedron
     >>> cube = np.asarray(trimesh.creation.box().triangles)  # [-0.5, 0.5]³
-    >>> pts = solid_hull_points(cube, box_polyhedron(np.zeros(3), np.ones(3)))
+    >>> pts = solid_hull_points(cube, ConvexPolytope.box(np.zeros(3), np.ones(3)))
     >>> pts.min(axis=0).tolist(), pts.max(axis=0).tolist()
     ([0.0, 0.0, 0.0], [0.5, 0.5, 0.5])
     """
-    side = np.einsum("tvk,fk->tvf", triangles, poly.normals) - poly.offsets
+    side = np.einsum("tvk,fk->tvf", triangles, poly.A) - poly.b
     candidates = np.nonzero(~(side.min(axis=1) > 0).any(axis=1))[0]
-    pts, counts = clip_triangles(triangles[candidates], poly.normals, poly.offsets)
+    pts, counts = clip_triangles(triangles[candidates], poly.A, poly.b)
     mask = np.arange(pts.shape[1])[None, :] < counts[:, None]
     clipped = pts[mask]
     inside = poly.vertices[winding_numbers(triangles, poly.vertices) > 0.25]
@@ -199,10 +196,10 @@ def _segment_crosses(triangles: np.ndarray, p: np.ndarray, q: np.ndarray) -> boo
     return bool((inside[0] & inside[1] & inside[2]).any())
 
 
-def _segment_enters(poly: Polyhedron, p: np.ndarray, q: np.ndarray, tol: float) -> bool:
+def _segment_enters(poly: ConvexPolytope, p: np.ndarray, q: np.ndarray, tol: float) -> bool:
     """True when the segment pq runs through ``poly`` for longer than ``tol``."""
-    d, s = q - p, poly.offsets - poly.normals @ p
-    rate = poly.normals @ d
+    d, s = q - p, poly.b - poly.A @ p
+    rate = poly.A @ d
     lo, hi = 0.0, 1.0
     for r, slack in zip(rate, s, strict=True):
         if abs(r) <= 1e-300:
@@ -215,7 +212,7 @@ def _segment_enters(poly: Polyhedron, p: np.ndarray, q: np.ndarray, tol: float) 
     return (hi - lo) * float(np.linalg.norm(d)) > tol
 
 
-def slits(triangles: np.ndarray, pieces: list[Polyhedron], tol: float
+def slits(triangles: np.ndarray, pieces: list[ConvexPolytope], tol: float
           ) -> list[tuple[float, int, int, np.ndarray, np.ndarray]]:
     """Every slit between neighbouring pieces inside the solid: (width, i, j, p, q) with p, q
     nearest points of pieces i < j, widest first.
@@ -238,20 +235,19 @@ def slits(triangles: np.ndarray, pieces: list[Polyhedron], tol: float
     return sorted(out, key=lambda s: -s[0])
 
 
-def largest_gap(triangles: np.ndarray, pieces: list[Polyhedron], tol: float
+def largest_gap(triangles: np.ndarray, pieces: list[ConvexPolytope], tol: float
                 ) -> tuple[float, tuple[int, int] | None]:
     """The widest slit between neighbouring pieces inside the solid (``slits``) and the
     pieces' indices; 0 and None when every neighbour meets its neighbours.
 
     >>> import trimesh
-    >>> from scan2cage.geometry.polyhedron import box_polyhedron
     >>> slab = np.asarray(trimesh.creation.box((3.0, 1, 1)).triangles)  # x ∈ [−1.5, 1.5]
-    >>> left = box_polyhedron([-1.4, -0.4, -0.4], [-0.1, 0.4, 0.4])
-    >>> right = box_polyhedron([0.1, -0.4, -0.4], [1.4, 0.4, 0.4])
+    >>> left = ConvexPolytope.box([-1.4, -0.4, -0.4], [-0.1, 0.4, 0.4])
+    >>> right = ConvexPolytope.box([0.1, -0.4, -0.4], [1.4, 0.4, 0.4])
     >>> gap, pair = largest_gap(slab, [left, right], 1e-9)
     >>> round(gap, 12), pair
     (0.2, (0, 1))
-    >>> largest_gap(slab, [left, box_polyhedron([-0.2, -0.4, -0.4], [1.4, 0.4, 0.4])], 1e-9)
+    >>> largest_gap(slab, [left, ConvexPolytope.box([-0.2, -0.4, -0.4], [1.4, 0.4, 0.4])], 1e-9)
     (0.0, None)
     """
     found = slits(triangles, pieces, tol)

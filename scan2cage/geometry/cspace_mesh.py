@@ -225,7 +225,6 @@ def cspace_family_from_meshes(c_minus: trimesh.Trimesh, p_plus: trimesh.Trimesh,
     from time import perf_counter
 
     from scan2cage.geometry.mesh import clean_mesh
-    from scan2cage.geometry.polyhedron import hull_polyhedron, to_convex_polytope
     from scan2cage.geometry.simplify import (
         check_nested,
         coacd_parts,
@@ -248,10 +247,10 @@ def cspace_family_from_meshes(c_minus: trimesh.Trimesh, p_plus: trimesh.Trimesh,
     inner_s = perf_counter() - start
     start = perf_counter()
     base, out_stats = outer_pieces(outer_solid, outer_parts, opts)
-    grown = [dilate_piece(to_convex_polytope(p), radius, max_facets=opts.max_facets,
+    grown = [dilate_piece(p, radius, max_facets=opts.max_facets,
                           tolerance=tolerance) for p in base]
     outer_s = perf_counter() - start
-    out = [hull_polyhedron(np.asarray(d.outer.vertices, dtype=float)) for d in grown]
+    out = [ConvexPolytope.from_points(d.outer.vertices) for d in grown]
     lo = np.minimum(inner_solid.bounds[0], outer_solid.bounds[0] - radius)
     hi = np.maximum(inner_solid.bounds[1], outer_solid.bounds[1] + radius)
     method = "P⁺ pieces grown by r"
@@ -269,7 +268,7 @@ def cspace_family_from_meshes(c_minus: trimesh.Trimesh, p_plus: trimesh.Trimesh,
         outer_s += perf_counter() - start
         check_nested(inn, out, float(np.max(np.ptp(outer_solid.vertices, axis=0))))
         method = "CoACD pieces of the C⁺ mesh (C⁻ reached outside the grown P⁺ pieces)"
-        outer_polytopes = tuple(to_convex_polytope(p) for p in out)
+        outer_polytopes = tuple(out)
     inner_volume, outer_volume = union_volume(inn), union_volume(out)
     reference = float(clean_mesh(c_plus, source="C⁺ mesh")[0].volume if c_plus is not None
                       else p_plus_volume)
@@ -288,7 +287,7 @@ def cspace_family_from_meshes(c_minus: trimesh.Trimesh, p_plus: trimesh.Trimesh,
                   "volume_lost": float(inner_solid.volume) - inner_volume,
                   "fraction_lost": 1 - inner_volume / float(inner_solid.volume),
                   "seconds": inner_s, "mesh": asdict(inner_report)},
-        "outer": {**out_stats, "method": method, "facets": [len(p.offsets) for p in out],
+        "outer": {**out_stats, "method": method, "facets": [len(p.b) for p in out],
                   "p_plus_mesh_volume": float(p_plus_volume),
                   "pieces_volume": outer_volume, "seconds": outer_s,
                   "volume_gained": outer_volume - reference,
@@ -302,5 +301,5 @@ def cspace_family_from_meshes(c_minus: trimesh.Trimesh, p_plus: trimesh.Trimesh,
                           "meaning": "C⁻ pieces inside the voxel C⁻; C⁺ pieces circumscribe "
                                      "(P⁺ pieces ⊕ B(r))"},
     }
-    return ShapeFamily(3, tuple(to_convex_polytope(p) for p in inn), outer_polytopes,
+    return ShapeFamily(3, tuple(inn), outer_polytopes,
                        inner_solid, outer_solid, notes)

@@ -61,18 +61,7 @@ from scan2cage.geometry.containment import (
 )
 from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.mesh import clean_mesh, read_mesh
-from scan2cage.geometry.polyhedron import (
-    Polyhedron,
-    box_polyhedron,
-    clip_polyhedron,
-    face_polygon,
-    hull_polyhedron,
-    nearest_points,
-    polyhedron_volume,
-    split_polyhedron,
-    subtract_polyhedron,
-    to_convex_polytope,
-)
+from scan2cage.geometry.polytope import ConvexPolytope, nearest_points
 from scan2cage.geometry.simplify_options import SimplifyOptions
 
 __all__ = [
@@ -193,51 +182,51 @@ def _coacd_input(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[np.ndarr
             np.asarray(simple.tri_verts, dtype=np.int64))
 
 
-def _working_box(mesh: trimesh.Trimesh) -> tuple[Polyhedron, float]:
+def _working_box(mesh: trimesh.Trimesh) -> tuple[ConvexPolytope, float]:
     lo, hi = mesh.bounds
     scale = float(np.max(hi - lo))
-    return box_polyhedron(lo - 0.05 * scale, hi + 0.05 * scale), scale
+    return ConvexPolytope.box(lo - 0.05 * scale, hi + 0.05 * scale), scale
 
 
-def _grown(base: Polyhedron, by: np.ndarray, box: Polyhedron, tol: float) -> Polyhedron:
-    grown = clip_polyhedron(box, base.normals, base.offsets + by, tol)
+def _grown(base: ConvexPolytope, by: np.ndarray, box: ConvexPolytope, tol: float) -> ConvexPolytope:
+    grown = box.clip(base.A, base.b + by, tol)
     assert grown is not None  # it contains base, which is full-dimensional
     return grown
 
 
-def circumscribed(hull: Polyhedron, max_facets: int, detail: float, box: Polyhedron,
-                  tol: float) -> Polyhedron:
+def circumscribed(hull: ConvexPolytope, max_facets: int, detail: float, box: ConvexPolytope,
+                  tol: float) -> ConvexPolytope:
     """A polyhedron ⊇ ``hull`` with at most ``max_facets`` planes, all of them the hull's or
     a bounding box's: from the box, repeatedly cut off the vertex farthest outside the hull
     by the hull plane it violates most, while that is more than ``detail``. The box is the
     axis-aligned one (pieces then share planes, which keeps cells few) unless starting from
     the minimum-volume oriented box ends 5% smaller.
 
-    >>> ball = hull_polyhedron(trimesh.creation.icosphere(2).vertices)
-    >>> room = box_polyhedron(np.full(3, -2.0), np.full(3, 2.0))
-    >>> len(ball.offsets), len(circumscribed(ball, 12, 0.0, room, 1e-9).offsets)
+    >>> ball = ConvexPolytope.from_points(trimesh.creation.icosphere(2).vertices)
+    >>> room = ConvexPolytope.box(np.full(3, -2.0), np.full(3, 2.0))
+    >>> len(ball.b), len(circumscribed(ball, 12, 0.0, room, 1e-9).b)
     (320, 12)
     """
     frame, _ = trimesh.bounds.oriented_bounds(hull.vertices)
     best, best_volume = None, np.inf
     for axes in (np.eye(3), frame[:3, :3] / np.linalg.norm(frame[:3, :3], axis=1, keepdims=True)):
         normals = np.vstack([axes, -axes])
-        poly = clip_polyhedron(box, normals, (hull.vertices @ normals.T).max(axis=0), tol)
-        while poly is not None and len(poly.offsets) < max_facets:
-            excess = poly.vertices @ hull.normals.T - hull.offsets
+        poly = box.clip(normals, (hull.vertices @ normals.T).max(axis=0), tol)
+        while poly is not None and len(poly.b) < max_facets:
+            excess = poly.vertices @ hull.A.T - hull.b
             v, f = np.unravel_index(np.argmax(excess), excess.shape)
             if excess[v, f] <= max(detail, tol):
                 break
-            poly, _ = split_polyhedron(poly, hull.normals[f], hull.offsets[f], tol)
+            poly, _ = poly.split(hull.A[f], hull.b[f], tol)
         assert poly is not None  # every cut keeps the hull
-        if (volume := polyhedron_volume(poly, tol)) < 0.95 * best_volume:
+        if (volume := poly.volume(tol)) < 0.95 * best_volume:
             best, best_volume = poly, volume
     return best
 
 
 def outer_pieces(
     mesh: trimesh.Trimesh, parts: list[np.ndarray], opts: SimplifyOptions
-) -> tuple[list[Polyhedron], dict]:
+) -> tuple[list[ConvexPolytope], dict]:
     """Convex pieces whose union provably contains the solid ``mesh`` (module docstring).
 
     Every plane is moved out by the margin; to close a gap, the planes of the piece it
@@ -258,13 +247,14 @@ def outer_pieces(
     tol, grow, detail = REL_TOL * scale, opts.margin * scale, opts.detail * scale
     max_grow = opts.max_grow * scale
     tris = np.asarray(mesh.triangles)
-    bases: list[Polyhedron] = []
+    bases: list[ConvexPolytope] = []
     for verts in parts:
         try:
-            bases.append(circumscribed(hull_polyhedron(verts), opts.max_facets, detail, box, tol))
+            bases.append(circumscribed(ConvexPolytope.from_points(verts), opts.max_facets,
+                                       detail, box, tol))
         except InvalidGeometry:
             continue  # a flat part: whatever it should cover is found as a gap below
-    moved = [np.full(len(b.offsets), grow) for b in bases]
+    moved = [np.full(len(base.b), grow) for base in bases]
     areas = [_facet_areas(b, tol) for b in bases]
     added = 0
     rounds = 0
@@ -283,22 +273,24 @@ def outer_pieces(
                 continue
             cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
             spread = (pts[:, None, :] + grow * cube[None]).reshape(-1, 3)
-            bases.append(circumscribed(hull_polyhedron(spread), opts.max_facets, detail, box, tol))
-            moved.append(np.full(len(bases[-1].offsets), grow))
+            bases.append(circumscribed(ConvexPolytope.from_points(spread), opts.max_facets,
+                                       detail, box, tol))
+            moved.append(np.full(len(bases[-1].b), grow))
             areas.append(_facet_areas(bases[-1], tol))
             added += 1
     else:  # never seen; the hull of the whole mesh always contains it
-        bases = [circumscribed(hull_polyhedron(mesh.vertices), opts.max_facets, detail, box, tol)]
-        moved = [np.full(len(bases[0].offsets), grow)]
+        bases = [circumscribed(ConvexPolytope.from_points(mesh.vertices), opts.max_facets,
+                               detail, box, tol)]
+        moved = [np.full(len(bases[0].b), grow)]
     # coverage above was decided to tol: one more tol makes it exact
     pieces = [_grown(b, m + tol, box, tol) for b, m in zip(bases, moved, strict=True)]
-    stats = {"pieces": len(pieces), "facets": [len(p.offsets) for p in pieces],
+    stats = {"pieces": len(pieces), "facets": [len(p.b) for p in pieces],
              "gap_pieces_added": added, "coverage_rounds": rounds,
              "largest_growth": float(max(m.max() for m in moved) / scale)}
     return pieces, stats
 
 
-def _gaps(tris: np.ndarray, leftover: Polyhedron, bases: list[Polyhedron],
+def _gaps(tris: np.ndarray, leftover: ConvexPolytope, bases: list[ConvexPolytope],
           moved: list[np.ndarray], tol: float, max_grow: float, depth: int = 6) -> list[np.ndarray]:
     """Point sets whose hulls cover mesh ∩ ``leftover`` not yet inside one piece.
 
@@ -310,8 +302,8 @@ def _gaps(tris: np.ndarray, leftover: Polyhedron, bases: list[Polyhedron],
     if len(pts) == 0:
         return []
     # excess[i, p]: how far point p lies outside piece i
-    excess = np.array([(pts @ b.normals.T - b.offsets - m).max(axis=1)
-                       for b, m in zip(bases, moved, strict=True)]).reshape(-1, len(pts))
+    excess = np.array([(pts @ base.A.T - base.b - m).max(axis=1)
+                       for base, m in zip(bases, moved, strict=True)]).reshape(-1, len(pts))
     if len(bases) and excess.max(axis=1).min() <= tol:
         return []
     if (depth == 0 or not len(bases) or excess.max(axis=1).min() <= max_grow
@@ -319,45 +311,46 @@ def _gaps(tris: np.ndarray, leftover: Polyhedron, bases: list[Polyhedron],
         return [pts]
     axis = int(np.argmax(np.ptp(pts, axis=0)))
     middle = 0.5 * (pts[:, axis].min() + pts[:, axis].max())
-    halves = split_polyhedron(leftover, np.eye(3)[axis], middle, tol)
+    halves = leftover.split(np.eye(3)[axis], middle, tol)
     return [g for h in halves if h is not None
             for g in _gaps(tris, h, bases, moved, tol, max_grow, depth - 1)]
 
 
-def _cheapest_growth(pts: np.ndarray, bases: list[Polyhedron], moved: list[np.ndarray],
+def _cheapest_growth(pts: np.ndarray, bases: list[ConvexPolytope], moved: list[np.ndarray],
                      areas: list[np.ndarray], grow: float, max_grow: float
                      ) -> tuple[int, np.ndarray] | None:
     """Among the pieces whose planes can take ``pts`` by moving out at most ``max_grow``,
     the one that adds least volume (≈ facet area × distance moved), with its new shifts."""
     best = None
-    for i, (b, m, a) in enumerate(zip(bases, moved, areas, strict=True)):
-        want = np.maximum(m, (pts @ b.normals.T - b.offsets).max(axis=0) + grow)
+    for i, (base, m, a) in enumerate(zip(bases, moved, areas, strict=True)):
+        want = np.maximum(m, (pts @ base.A.T - base.b).max(axis=0) + grow)
         cost = float(a @ (want - m))
         if (want - m).max() <= max_grow and (best is None or cost < best[0]):
             best = (cost, i, want)
     return None if best is None else (best[1], best[2])
 
 
-def _facet_areas(poly: Polyhedron, tol: float) -> np.ndarray:
+def _facet_areas(poly: ConvexPolytope, tol: float) -> np.ndarray:
     areas = []
-    for f in range(len(poly.offsets)):
-        ring = face_polygon(poly, f, tol)
+    for f in range(len(poly.b)):
+        ring = poly.face_polygon(f, tol)
         areas.append(np.linalg.norm(np.cross(ring - ring[0], np.roll(ring, -1, axis=0) - ring[0])
                                     .sum(axis=0)) / 2)
     return np.array(areas)
 
 
-def _leftovers(region: Polyhedron, pieces: list[Polyhedron], tol: float) -> list[Polyhedron]:
+def _leftovers(region: ConvexPolytope, pieces: list[ConvexPolytope],
+               tol: float) -> list[ConvexPolytope]:
     """``region`` minus the union of ``pieces``, as convex pieces."""
     rest = [region]
     for piece in pieces:
-        rest = [q for r in rest for q in subtract_polyhedron(r, piece, tol)]
+        rest = [q for r in rest for q in r.subtract(piece, tol)]
     return rest
 
 
 def inner_pieces(
     mesh: trimesh.Trimesh, parts: list[np.ndarray], opts: SimplifyOptions
-) -> tuple[list[Polyhedron], dict]:
+) -> tuple[list[ConvexPolytope], dict]:
     """Convex pieces each provably inside the solid ``mesh`` (module docstring), keeping the
     margin as clearance from the surface.
 
@@ -373,15 +366,15 @@ def inner_pieces(
     pieces, cuts, dropped = [], 0, 0
     for verts in parts:
         try:
-            piece: Polyhedron | None = circumscribed(hull_polyhedron(verts), opts.max_facets,
-                                                     detail, box, tol)
+            piece: ConvexPolytope | None = circumscribed(
+                ConvexPolytope.from_points(verts), opts.max_facets, detail, box, tol)
         except InvalidGeometry:
             continue
         anchors = _anchors(tris, piece, rng)
         # the piece only shrinks: triangles beyond the bounding box of it grown (twice the
         # clearance) do not meet it (only the cuts use this subset: if one did, the proof
         # below, which sees every triangle, would drop the piece, never pass it)
-        grown = _grown(piece, np.full(len(piece.offsets), 2 * clearance), box, tol).vertices
+        grown = _grown(piece, np.full(len(piece.b), 2 * clearance), box, tol).vertices
         lo, hi = grown.min(axis=0) - tol, grown.max(axis=0) + tol
         near = np.flatnonzero(((tris.max(axis=1) >= lo) & (tris.min(axis=1) <= hi)).all(axis=1))
         while piece is not None:
@@ -400,13 +393,13 @@ def inner_pieces(
                               "threshold or more pieces")
     pieces, moves = reach_across_cuts(pieces, tris, box, clearance, tol)
     gap, between = largest_gap(tris, pieces, tol)
-    return pieces, {"pieces": len(pieces), "facets": [len(p.offsets) for p in pieces],
+    return pieces, {"pieces": len(pieces), "facets": [len(p.b) for p in pieces],
                     "cuts": cuts, "facets_pushed_out": moves, "parts_dropped": dropped,
                     "largest_gap": gap, "largest_gap_between": between}
 
 
-def _room(piece: Polyhedron, f: int, tris: np.ndarray, lowest: np.ndarray, box: Polyhedron,
-          clearance: float, tol: float) -> tuple[float, Polyhedron, bool]:
+def _room(piece: ConvexPolytope, f: int, tris: np.ndarray, lowest: np.ndarray, box: ConvexPolytope,
+          clearance: float, tol: float) -> tuple[float, ConvexPolytope, bool]:
     """How far facet f of ``piece`` (clear of the triangles by ``clearance``) may move out:
     its farthest offset, the piece without it, and whether the surface never stops it.
 
@@ -415,24 +408,24 @@ def _room(piece: Polyhedron, f: int, tris: np.ndarray, lowest: np.ndarray, box: 
     ``clearance``: then no triangle meets the grown piece grown by ``clearance``. ``lowest``
     (t, F): each triangle's lowest value along each of the piece's normals (cheap rejection).
     """
-    others = np.arange(len(piece.offsets)) != f
-    normals, offsets = piece.normals[others], piece.offsets[others]
+    others = np.arange(len(piece.b)) != f
+    normals, offsets = piece.A[others], piece.b[others]
     near = np.flatnonzero(~(lowest[:, others] > offsets + clearance).any(axis=1))
     pts, counts = clip_triangles(tris[near], normals, offsets + clearance)
     inside = np.arange(pts.shape[1])[None, :] < counts[:, None]
-    reach = np.where(inside, pts @ piece.normals[f], np.inf).min(initial=np.inf) - 2 * clearance
-    room = clip_polyhedron(box, normals, offsets, tol)
+    reach = np.where(inside, pts @ piece.A[f], np.inf).min(initial=np.inf) - 2 * clearance
+    room = box.clip(normals, offsets, tol)
     assert room is not None  # it contains the piece
-    free = float((room.vertices @ piece.normals[f]).max())
+    free = float((room.vertices @ piece.A[f]).max())
     return min(reach, free), room, reach >= free
 
 
-def _lowest(tris: np.ndarray, piece: Polyhedron) -> np.ndarray:
-    return np.einsum("tvk,fk->tvf", tris, piece.normals).min(axis=1)
+def _lowest(tris: np.ndarray, piece: ConvexPolytope) -> np.ndarray:
+    return np.einsum("tvk,fk->tvf", tris, piece.A).min(axis=1)
 
 
-def _loosen(pieces: list[Polyhedron], i: int, tris: np.ndarray, box: Polyhedron,
-            clearance: float, tol: float) -> tuple[Polyhedron, int]:
+def _loosen(pieces: list[ConvexPolytope], i: int, tris: np.ndarray, box: ConvexPolytope,
+            clearance: float, tol: float) -> tuple[ConvexPolytope, int]:
     """Piece i with each plane the surface never stops (``_room``: a hull plane inside the
     solid that only costs volume) moved out until its section lies in another piece, or
     dropped when none holds it; and how many planes moved. A move whose gain lies mostly
@@ -440,22 +433,22 @@ def _loosen(pieces: list[Polyhedron], i: int, tris: np.ndarray, box: Polyhedron,
     piece, moves, f = pieces[i], 0, 0
     others = pieces[:i] + pieces[i + 1:]
     lowest = _lowest(tris, piece)
-    while f < len(piece.offsets) and len(piece.offsets) > 4:
+    while f < len(piece.b) and len(piece.b) > 4:
         target, room, free = _room(piece, f, tris, lowest, box, clearance, tol)
-        normal, offset = piece.normals[f], float(piece.offsets[f])
+        normal, offset = piece.A[f], float(piece.b[f])
         covered = [] if not free else [
             c for other in others
             if (c := _first_covered(room, normal, offset, target, other, tol)) is not None]
-        grown = room if not covered else clip_polyhedron(box, piece.normals, np.where(
-            np.arange(len(piece.offsets)) == f, min(covered), piece.offsets), tol)
+        grown = room if not covered else box.clip(piece.A, np.where(
+            np.arange(len(piece.b)) == f, min(covered), piece.b), tol)
         assert grown is not None  # it contains the piece
-        gain = split_polyhedron(grown, normal, offset, tol)[1] if free else None
-        if gain is None or (sum(polyhedron_volume(r, tol) for r in _leftovers(gain, others, tol))
-                            < 0.5 * polyhedron_volume(gain, tol)):
+        gain = grown.split(normal, offset, tol)[1] if free else None
+        if gain is None or (sum(r.volume(tol) for r in _leftovers(gain, others, tol))
+                            < 0.5 * gain.volume(tol)):
             f += 1
             continue
         moves += 1
-        if len(grown.offsets) == len(piece.offsets):
+        if len(grown.b) == len(piece.b):
             f += 1
         else:  # the plane went
             lowest = _lowest(tris, grown)
@@ -463,15 +456,15 @@ def _loosen(pieces: list[Polyhedron], i: int, tris: np.ndarray, box: Polyhedron,
     return piece, moves
 
 
-def _first_covered(room: Polyhedron, normal: np.ndarray, lo: float, hi: float,
-                   other: Polyhedron, tol: float) -> float | None:
+def _first_covered(room: ConvexPolytope, normal: np.ndarray, lo: float, hi: float,
+                   other: ConvexPolytope, tol: float) -> float | None:
     """The least offset o in [lo, hi] at which the section of ``room`` by the plane
     ``normal·x = o`` lies in ``other``, or None. The sections outside ``other``'s plane g
     are those at the heights of room ∩ {g violated}, an interval: o is the first height
     no interval holds."""
     spans = []
-    for n, c in zip(other.normals, other.offsets, strict=True):
-        _, beyond = split_polyhedron(room, n, float(c), tol)
+    for n, c in zip(other.A, other.b, strict=True):
+        _, beyond = room.split(n, float(c), tol)
         if beyond is not None:
             heights = beyond.vertices @ normal
             spans.append((float(heights.min()), float(heights.max())))
@@ -483,8 +476,8 @@ def _first_covered(room: Polyhedron, normal: np.ndarray, lo: float, hi: float,
     return o if o <= hi else None
 
 
-def reach_across_cuts(pieces: list[Polyhedron], tris: np.ndarray, box: Polyhedron,
-                      clearance: float, tol: float) -> tuple[list[Polyhedron], int]:
+def reach_across_cuts(pieces: list[ConvexPolytope], tris: np.ndarray, box: ConvexPolytope,
+                      clearance: float, tol: float) -> tuple[list[ConvexPolytope], int]:
     """``pieces`` (each inside the solid of ``tris`` and clear of its triangles by
     ``clearance``) grown where they need no clearance, and how many facets moved.
 
@@ -502,9 +495,9 @@ def reach_across_cuts(pieces: list[Polyhedron], tris: np.ndarray, box: Polyhedro
     is proved again (``containment.polyhedron_in_solid``); one failing stays as it was.
 
     >>> tris = np.asarray(trimesh.creation.box((3.0, 1, 1)).triangles)  # x ∈ [−1.5, 1.5]
-    >>> room = box_polyhedron(np.full(3, -2.0), np.full(3, 2.0))
-    >>> left = box_polyhedron([-1.4, -0.4, -0.4], [-0.1, 0.4, 0.4])
-    >>> right = box_polyhedron([0.1, -0.45, -0.45], [1.4, 0.45, 0.45])  # the thicker one
+    >>> room = ConvexPolytope.box(np.full(3, -2.0), np.full(3, 2.0))
+    >>> left = ConvexPolytope.box([-1.4, -0.4, -0.4], [-0.1, 0.4, 0.4])
+    >>> right = ConvexPolytope.box([0.1, -0.45, -0.45], [1.4, 0.45, 0.45])  # the thicker one
     >>> (left, right), moves = reach_across_cuts([left, right], tris, room, 1e-6, 1e-9)
     >>> round(float(left.vertices[:, 0].max()), 12), right.vertices[:, 0].min().item(), moves
     (0.1, 0.1, 1)
@@ -535,82 +528,83 @@ def reach_across_cuts(pieces: list[Polyhedron], tris: np.ndarray, box: Polyhedro
     return pieces, moves
 
 
-def _reach_towards(piece: Polyhedron, other: Polyhedron, towards: np.ndarray, tris: np.ndarray,
-                   box: Polyhedron, clearance: float, tol: float) -> tuple[Polyhedron, int]:
+def _reach_towards(piece: ConvexPolytope, other: ConvexPolytope, towards: np.ndarray,
+                   tris: np.ndarray, box: ConvexPolytope, clearance: float,
+                   tol: float) -> tuple[ConvexPolytope, int]:
     """``piece`` with each facet whose plane has the point ``towards`` beyond it moved out
     until its section lies in ``other``, or as far as the surface allows."""
-    facing = [n for n, c in zip(piece.normals, piece.offsets, strict=True) if n @ towards > c + tol]
+    facing = [n for n, c in zip(piece.A, piece.b, strict=True) if n @ towards > c + tol]
     moves = 0
     for normal in facing:
-        f = np.flatnonzero((piece.normals == normal).all(axis=1))
+        f = np.flatnonzero((piece.A == normal).all(axis=1))
         if len(f) == 0:
             continue  # dropped by an earlier move
         f = int(f[0])
         target, room, _ = _room(piece, f, tris, _lowest(tris, piece), box, clearance, tol)
-        covered = _first_covered(room, normal, float(piece.offsets[f]), target, other, tol)
+        covered = _first_covered(room, normal, float(piece.b[f]), target, other, tol)
         target = target if covered is None else covered
-        if target <= piece.offsets[f] + tol:
+        if target <= piece.b[f] + tol:
             continue
-        grown = clip_polyhedron(box, piece.normals, np.where(np.arange(len(piece.offsets)) == f,
-                                                             target, piece.offsets), tol)
+        grown = box.clip(piece.A, np.where(np.arange(len(piece.b)) == f, target, piece.b),
+                         tol)
         assert grown is not None  # it contains the piece
         piece, moves = grown, moves + 1
     return piece, moves
 
 
-def _anchors(tris: np.ndarray, piece: Polyhedron, rng: np.random.Generator,
+def _anchors(tris: np.ndarray, piece: ConvexPolytope, rng: np.random.Generator,
              count: int = 400) -> np.ndarray:
     """Random points of ``piece`` inside the solid: they steer the cuts (never the proof)."""
     lo, hi = piece.vertices.min(axis=0), piece.vertices.max(axis=0)
     pts = rng.uniform(lo, hi, size=(count, 3))
-    pts = pts[np.all(pts @ piece.normals.T <= piece.offsets, axis=1)]
+    pts = pts[np.all(pts @ piece.A.T <= piece.b, axis=1)]
     return pts[winding_numbers(tris, pts) > 0.5]
 
 
-def _exclude(piece: Polyhedron, bad: np.ndarray, bad_normals: np.ndarray, anchors: np.ndarray,
-             clearance: float, max_facets: int, tol: float) -> Polyhedron | None:
+def _exclude(piece: ConvexPolytope, bad: np.ndarray, bad_normals: np.ndarray, anchors: np.ndarray,
+             clearance: float, max_facets: int, tol: float) -> ConvexPolytope | None:
     """``piece`` cut so that the triangle of ``bad`` that reaches deepest into it no longer
     meets it grown by ``clearance``: by moving one of its planes in, or by that triangle's
     own plane while facets are left, whichever keeps most anchors (then most volume)."""
-    pts, counts = clip_triangles(bad, piece.normals, piece.offsets + clearance)
+    pts, counts = clip_triangles(bad, piece.A, piece.b + clearance)
     inside = np.arange(pts.shape[1])[None, :] < counts[:, None]
-    reach = np.where(inside[:, :, None], np.einsum("tvk,fk->tvf", pts, piece.normals), np.inf)
+    reach = np.where(inside[:, :, None], np.einsum("tvk,fk->tvf", pts, piece.A), np.inf)
     needed = reach.min(axis=1) - 2 * clearance  # (triangles, planes): offsets that exclude it
-    t = int(np.argmax((piece.offsets[None] - needed).min(axis=1)))
-    options = list(zip(piece.normals, needed[t], strict=True))
-    if len(piece.offsets) < max_facets:
+    t = int(np.argmax((piece.b[None] - needed).min(axis=1)))
+    options = list(zip(piece.A, needed[t], strict=True))
+    if len(piece.b) < max_facets:
         options.append((bad_normals[t], float(bad_normals[t] @ bad[t, 0]) - 2 * clearance))
     best, best_score = None, (-1, -1.0)
     for normal, offset in options:
-        below, _ = split_polyhedron(piece, normal, float(offset), tol)
+        below, _ = piece.split(normal, float(offset), tol)
         if below is None:
             continue
-        kept = int(np.all(anchors @ below.normals.T <= below.offsets, axis=1).sum())
-        score = (kept, polyhedron_volume(below, tol))
+        kept = int(np.all(anchors @ below.A.T <= below.b, axis=1).sum())
+        score = (kept, below.volume(tol))
         if score > best_score:
             best, best_score = below, score
     return best
 
 
-def union_volume(pieces: list[Polyhedron]) -> float:
+def union_volume(pieces: list[ConvexPolytope]) -> float:
     """Volume of the union of convex pieces (manifold3d booleans; for reports and tests).
 
-    >>> round(union_volume([box_polyhedron(np.zeros(3), np.ones(3)),
-    ...                     box_polyhedron(np.full(3, 0.5), np.full(3, 1.5))]), 6)
+    >>> round(union_volume([ConvexPolytope.box(np.zeros(3), np.ones(3)),
+    ...                     ConvexPolytope.box(np.full(3, 0.5), np.full(3, 1.5))]), 6)
     1.875
     """
     hulls = [manifold3d.Manifold.hull_points(np.ascontiguousarray(p.vertices)) for p in pieces]
     return float(manifold3d.Manifold.batch_boolean(hulls, manifold3d.OpType.Add).volume())
 
 
-def check_nested(inner: list[Polyhedron], outer: list[Polyhedron], scale: float) -> None:
+def check_nested(inner: list[ConvexPolytope], outer: list[ConvexPolytope], scale: float) -> None:
     """Raise InvalidGeometry unless every inner piece lies in the union of the outer ones
     (exact: the piece minus every outer piece, to ``REL_TOL`` × ``scale``, is empty)."""
     tol = REL_TOL * scale
     for i, piece in enumerate(inner):
         rest = _leftovers(piece, outer, tol)
         if rest:
-            lost = sum(polyhedron_volume(r, tol) for r in rest)
+            lost = sum(r.volume(tol) for r in rest)
             where = np.round(rest[0].centroid(), 6).tolist()
             raise InvalidGeometry(f"P⁻ is not inside P⁺: {lost:.3g} of inner piece {i} lies "
                                   f"outside every outer piece (near {where}); the inner mesh "
@@ -661,8 +655,7 @@ def family_from_meshes(
                   "fraction_gained": outer_volume / float(outer_solid.volume) - 1,
                   "seconds": outer_s, "mesh": asdict(outer_report)},
     }
-    return ShapeFamily(3, tuple(to_convex_polytope(p) for p in inn),
-                       tuple(to_convex_polytope(p) for p in out), inner_solid, outer_solid, notes)
+    return ShapeFamily(3, tuple(inn), tuple(out), inner_solid, outer_solid, notes)
 
 
 def load_mesh_family(
