@@ -128,8 +128,9 @@ def coacd_parts(mesh: trimesh.Trimesh, opts: SimplifyOptions) -> tuple[list[np.n
                           + "; ".join(failures) + ")")
 
 
-#: Longest a CoACD run may take before it is stopped (seconds).
-COACD_TIMEOUT_S = 900.0
+#: Longest a CoACD run may take before it is stopped (seconds): 3× the slowest call seen on
+#: the sample (95 s, two busy cores); a hang then costs at most two of these (both attempts).
+COACD_TIMEOUT_S = 300.0
 
 
 def _coacd_child(conn, vertices: np.ndarray, faces: np.ndarray, kwargs: dict) -> None:
