@@ -15,12 +15,9 @@ from scan2cage.cage.budget import (
     AUTO_SIMPLIFY_VERTICES,
     AUTO_TOLERANCE,
     MAX_ROADMAP_VERTICES,
-    RUN_ROADMAP_VERTICES,
-    RUN_WIDEN_MAX,
 )
 from scan2cage.cage.options import SolverOptions
 from scan2cage.errors import InvalidInput, Scan2CageError
-from scan2cage.geometry.box_margin import BOX_MARGIN, BOX_MARGIN_RANGE, check_box_margin
 
 __all__ = ["main"]
 
@@ -52,28 +49,6 @@ def _finger_count(text: str) -> int:
     return _whole_number(text, 2, "fingers")
 
 
-def _max_convex_hull(text: str) -> int:
-    return _whole_number(text, 1, "convex piece per bound")
-
-
-def _max_facets(text: str) -> int:
-    from scan2cage.geometry.simplify_options import MIN_FACETS
-
-    return _whole_number(text, MIN_FACETS, "facets per piece")
-
-
-def _max_range(text: str) -> float:
-    """A sensor reach: a positive number of metres, 'inf' for unlimited."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a reach in metres > 0 (inf: unlimited), "
-                                         f"got {text!r}")
-    return value
-
-
 def _non_negative_float(text: str) -> float:
     try:
         value = float(text)
@@ -89,20 +64,6 @@ def _positive_float(text: str) -> float:
     if not value > 0 or not np.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return value
-
-
-def _box_margin(text: str) -> float:
-    try:
-        return check_box_margin(float(text))
-    except (ValueError, InvalidInput) as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from exc
-
-
-_MARGIN_HELP = (f"box margin around P⁺ as a fraction of its size, {BOX_MARGIN_RANGE[0]:g} to "
-                f"{BOX_MARGIN_RANGE[1]:g} (default {BOX_MARGIN:g}): "
-                "every margin in this range gives the same answer (tolerances are relative to "
-                "P⁺'s size); beyond it the box's rounding would change the answer, so other "
-                "values are refused")
 
 
 def _add_cage(sub) -> None:
@@ -131,18 +92,13 @@ def _add_cage(sub) -> None:
                    "surface.ply, triangles with a per-face tolerance, with that run's "
                    "inner.ply/outer.ply): with --finger-radius, barriers that fingers cannot "
                    "cross")
-    p.add_argument("--dispersion", choices=("pairwise", "ring"), default="pairwise",
-                   help="pairwise: sum of squared distances of all finger pairs (the paper's, "
-                   "default); ring: neighbours on a cycle only (solved with OSQP)")
+    _add_parameter_flags(p, ("dispersion",), defaults=True)
     p.add_argument("--ceiling", type=_positive_float, help="largest dispersion the gripper can "
                    "reach; results are exact below it and reported as '≥ D' above (faster)")
     p.add_argument("--max-opening", type=_positive_float, metavar="M", help="the same as a "
                    "length: the widest the gripper opens (for two fingers the distance between "
                    "them; see the result's opening_meaning); sets --ceiling")
-    p.add_argument("--margin", type=_box_margin, default=BOX_MARGIN, help=_MARGIN_HELP)
-    p.add_argument("--rel-tol", type=_positive_float, default=SolverOptions.rel_tol,
-                   help="decisions d < d* are taken as d < d* − rel_tol·scale² "
-                   f"(default {SolverOptions.rel_tol:g})")
+    _add_parameter_flags(p, ("margin", "rel_tol"), defaults=True)
     p.add_argument("--simplify-tolerance", type=_non_negative_float, metavar="TAU",
                    help=f"2D: simplify the bounds by TAU input units, P⁻ only shrinking, P⁺ "
                    f"only growing (0: off; default: only bounds of more than "
@@ -153,7 +109,8 @@ def _add_cage(sub) -> None:
                    metavar="N", help=f"refuse, with an estimate, when the roadmap (φ-tuples "
                    f"of cells) would have more than N vertices and no --ceiling prunes it "
                    f"(default {MAX_ROADMAP_VERTICES:.0e}: hours and gigabytes)")
-    add_mesh_flags(p, defaults=True)
+    _add_parameter_flags(p, ("coacd_threshold", "max_convex_hull", "max_facets"),
+                         defaults=True)
     p.add_argument("--json", type=Path, help="write the result as JSON (schema "
                    "scan2cage.cage/1); '-': to standard output, instead of the summary")
     p.add_argument("--plot", type=Path, help="write a PNG (.png) of the caging sets' "
@@ -175,43 +132,57 @@ def _add_query(sub) -> None:
     p.set_defaults(run=_run_query)
 
 
-def _box(text: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"BOX must be comma-separated numbers, got {text!r}") \
-            from exc
-    if len(values) not in (4, 6):
-        raise argparse.ArgumentTypeError(f"BOX needs 4 numbers (2D: xmin,ymin,xmax,ymax) or 6 "
-                                         f"(3D: xmin,ymin,zmin,xmax,ymax,zmax), got {len(values)}")
-    return values
-
-
 _ASSUMPTION_METAVARS = {"range_noise": "EPS", "min_thickness": "T", "min_feature_radius": "R",
                         "neighbour_gap": "G", "pose_error_translation": "M",
                         "pose_error_rotation": "RAD", "voxel_size": "V"}
 
 
-def add_mesh_flags(p: argparse.ArgumentParser, defaults: bool) -> None:
-    """CoACD simplification of 3D bounds (meshes) into convex pieces: the speed/tightness knobs.
+def _parameter_type(param):
+    """A flag's text as run parameter ``param``'s value: read, then checked as a config
+    file's value is (one check for both), a usage error saying what was expected if not."""
+    from scan2cage.app.config import check_setting
 
-    ``defaults`` False leaves unset flags None (run/batch resolve them with their sources).
+    def convert(text: str):
+        try:
+            value = param.read(text)
+            check_setting(param.name, [value] if param.repeatable else value)
+        except (ValueError, InvalidInput) as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return value
+
+    convert.__name__ = param.name  # argparse names it in "invalid NAME value"
+    return convert
+
+
+def _add_parameter_flags(p: argparse.ArgumentParser, names: Sequence[str] | None = None,
+                         defaults: bool = False) -> None:
+    """Flags of the run parameters ``names`` (all when None), generated from
+    :data:`~scan2cage.app.config.RUN_PARAMETERS`: flag, type, choices, help, default.
+
+    ``defaults`` False leaves unset flags None (run/batch resolve them with their sources:
+    the config file, the log, then the default); True gives them the default.
     """
-    from scan2cage.geometry.simplify_options import SimplifyOptions
+    from scan2cage.app.config import MESH_GROUP, RUN_PARAMETERS
 
-    d = SimplifyOptions()
-    g = p.add_argument_group("3D meshes: convex pieces (P⁻ only shrinks, P⁺ only grows)")
-    g.add_argument("--coacd-threshold", type=_positive_float,
-                   default=d.threshold if defaults else None, metavar="C",
-                   help=f"CoACD concavity threshold in (0, 1]: smaller = more, tighter pieces "
-                   f"(default {d.threshold})")
-    g.add_argument("--max-convex-hull", type=_max_convex_hull,
-                   default=d.max_convex_hull if defaults else None, metavar="N",
-                   help=f"most convex pieces per bound (default {d.max_convex_hull})")
-    g.add_argument("--max-facets", type=_max_facets,
-                   default=d.max_facets if defaults else None, metavar="F",
-                   help=f"most facets per piece: fewer = fewer cells, looser bounds (default "
-                   f"{d.max_facets})")
+    groups: dict[str, argparse._ArgumentGroup] = {}
+    for param in RUN_PARAMETERS:
+        if names is not None and param.name not in names:
+            continue
+        if param.group not in groups:
+            groups[param.group] = p.add_argument_group(param.group) \
+                if names is None or param.group == MESH_GROUP else p
+        g = groups[param.group]
+        if param.read is None:  # a switch that turns a default-on step off
+            g.add_argument(param.option, dest=param.name, action="store_const", const=False,
+                           default=param.default if defaults else None,
+                           help=param.help_text())
+            continue
+        kwargs = {"choices": param.choices} if param.choices else \
+            {"type": _parameter_type(param), "metavar": param.metavar}
+        if param.repeatable:
+            kwargs["action"] = "append"
+        g.add_argument(param.option, dest=param.name, help=param.help_text(),
+                       default=param.default if defaults else None, **kwargs)
 
 
 def add_assumption_flags(p: argparse.ArgumentParser) -> None:
@@ -248,26 +219,6 @@ def _bounds_assumptions(args: argparse.Namespace):
 
 _LOG_HELP = ("the recording: MCAP (.mcap), rosbag2 (.db3, or the bag's folder) or ROS 1 "
              "(.bag)")
-_OBJECT_HELP = ("3D logs that record no region of interest: bound object K of those found "
-                "standing on the largest horizontal plane, largest first (default 1; `info` "
-                "lists them)")
-
-
-def _object_number(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an object number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"objects are numbered from 1, got {value}")
-    return value
-
-
-_MAX_TF_GAP = ("never interpolate a pose between TF samples farther apart than this; such "
-               "messages are skipped and counted (default: 1.5 × each /tf edge's median "
-               "sample interval, so one dropped sample is caught)")
-
-
 def _add_progress(p: argparse.ArgumentParser) -> None:
     from scan2cage.app.progress import PROGRESS_HELP, PROGRESS_MODES
 
@@ -301,21 +252,10 @@ def _add_bounds(sub) -> None:
                    "replaced when it is empty or an earlier 'bounds' output, else refused")
     p.add_argument("--force", action="store_true", help="replace OUT even when it is not an "
                    "earlier output of this command (a file, a folder of other files)")
-    p.add_argument("--roi", type=_box, metavar="BOX", help="region of interest in the fixed "
-                   "frame, metres: xmin,ymin,xmax,ymax (2D) or xmin,ymin,zmin,xmax,ymax,zmax (3D); "
-                   "default: the log's scan2cage.scene metadata")
-    p.add_argument("--fixed-frame", help="frame the bounds are expressed in (default: the log's "
-                   "scene metadata, else the root of the TF tree)")
-    p.add_argument("--topic", action="append", dest="topics", metavar="TOPIC",
-                   help="read only this range topic (repeatable; default: every topic of a "
-                   "supported type)")
+    _add_parameter_flags(p, ("roi", "fixed_frame", "topics"), defaults=True)
     p.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
                    "height in the fixed frame (a table top under the object)")
-    p.add_argument("--max-range", type=_max_range, default=float("inf"), help="reach of "
-                   "PointCloud2 sensors, which do not record it (default: unlimited)")
-    p.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
-    p.add_argument("--object", type=_object_number, default=1, dest="scene_object",
-                   metavar="K", help=_OBJECT_HELP)
+    _add_parameter_flags(p, ("max_range", "max_tf_gap", "scene_object"), defaults=True)
     add_assumption_flags(p)
     _add_progress(p)
     from scan2cage.app.config import ASSUMPTION_NAMES
@@ -526,52 +466,7 @@ def _add_run_parameters(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, metavar="FILE.toml", help="parameters from a TOML "
                    "file: run parameters at the top level (names as the flags, with _), the "
                    "assumptions in an [assumptions] table; flags win")
-    g = p.add_argument_group("caging")
-    g.add_argument("--fingers", type=_finger_count, help=f"number of fingers φ ≥ 2 "
-                   f"(default {RUN_DEFAULTS['fingers']})")
-    g.add_argument("--finger-radius", type=_non_negative_float, metavar="R", help=f"finger "
-                   f"radius in metres: discs in 2D, vertical cylinders in a slice, spheres in 3D "
-                   f"(default {RUN_DEFAULTS['finger_radius']}; 0: the paper's point fingers)")
-    g.add_argument("--dispersion", choices=("pairwise", "ring"), help="pairwise (default) or "
-                   "ring dispersion")
-    g.add_argument("--ceiling", type=_positive_float, help="largest dispersion the gripper "
-                   "reaches (m²): exact below it, much faster")
-    g.add_argument("--margin", type=_box_margin, help=_MARGIN_HELP)
-    g.add_argument("--rel-tol", type=_positive_float, help="decisions d < d* use "
-                   f"d < d* − rel_tol·scale² (default {SolverOptions.rel_tol:g})")
-    g.add_argument("--space", choices=("auto", "3d", "plane"), help="3D logs: cage in 3D "
-                   "('3d'), in the plane at --slice-height ('plane'), or 3D falling back to the "
-                   "plane ('auto', default); the result says which ran")
-    g.add_argument("--slice-height", type=float, metavar="Z", help="height (m, fixed frame) of "
-                   "the plane 3D logs are caged in (default: halfway between the z-cut and the "
-                   "ROI top, else the ROI's middle)")
-    g.add_argument("--slice-thickness", type=float, metavar="H", help="fingers move in a slab "
-                   "this thick around the slice (default 0: the plane)")
-    g.add_argument("--simplify-tolerance", type=float, metavar="TAU", help="2D bounds are "
-                   "simplified by TAU metres, P⁻ only shrinking, P⁺ only growing (default: one "
-                   "grid cell, at most a tenth of the finger radius, widened by √2 steps up to "
-                   f"{RUN_WIDEN_MAX:g}× while the roadmap would exceed "
-                   f"{RUN_ROADMAP_VERTICES:,} vertices, with a warning; 0: off)")
-    g.add_argument("--no-audit", dest="audit", action="store_const", const=False,
-                   help="skip the soundness audit against a synthetic log's ground truth")
-    g.add_argument("--audit-samples", type=int, metavar="N", help="formations sampled per "
-                   "caging set for the audit, besides its representative (default "
-                   f"{RUN_DEFAULTS['audit_samples']})")
-    g = p.add_argument_group("bounds")
-    g.add_argument("--roi", type=_box, metavar="BOX", help="region of interest (default: the "
-                   "log's scan2cage.scene metadata)")
-    g.add_argument("--fixed-frame", help="frame of the bounds (default: the scene metadata's, "
-                   "else the TF root)")
-    g.add_argument("--topic", action="append", dest="topics", metavar="TOPIC",
-                   help="read only this topic (repeatable)")
-    g.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
-                   "height (default: a synthetic log's declared table height)")
-    g.add_argument("--max-range", type=_max_range, help="reach of PointCloud2 sensors (default: "
-                   "unlimited)")
-    g.add_argument("--max-tf-gap", type=_positive_float, metavar="SECONDS", help=_MAX_TF_GAP)
-    g.add_argument("--object", type=_object_number, dest="scene_object", metavar="K",
-                   help=_OBJECT_HELP)
-    add_mesh_flags(p, defaults=False)
+    _add_parameter_flags(p)
     add_assumption_flags(p)
     p.set_defaults(**{name: None for name in (*RUN_DEFAULTS, *ASSUMPTION_NAMES)})
 
@@ -763,8 +658,7 @@ def _add_info(sub) -> None:
     p.add_argument("--fixed-frame", help="frame of the extent (default: as for 'bounds')")
     p.add_argument("--topic", action="append", dest="topics", metavar="TOPIC",
                    help="range topic to measure (repeatable; default: as for 'bounds')")
-    p.add_argument("--max-range", type=_max_range, default=float("inf"), help="reach of "
-                   "PointCloud2 sensors, which do not record it (default: unlimited)")
+    _add_parameter_flags(p, ("max_range",), defaults=True)
     p.set_defaults(run=_run_info)
 
 

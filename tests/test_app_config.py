@@ -102,3 +102,53 @@ def test_a_colour_log_uses_each_points_own_noise_unless_told_otherwise():
     told = resolve_config(settings_from({"range_noise": 0.001}), LogFacts(3, "colour", gen))
     assert told.assumptions.range_noise == 0.001
     assert told.sources["assumptions.range_noise"] == "flag"
+
+
+def _run_flags(*flags: str):
+    from scan2cage.cli import build_parser
+
+    return build_parser().parse_args(["run", "log.mcap", "-o", "out", *flags])
+
+
+@pytest.mark.parametrize("command", ["run", "batch"])
+def test_every_run_parameter_is_a_flag_whose_help_states_its_default(command, capsys):
+    from scan2cage.app.config import RUN_DEFAULTS, RUN_PARAMETERS
+    from scan2cage.cli import main
+
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    text = "".join(capsys.readouterr().out.split())  # argparse wraps lines, also at hyphens
+    assert RUN_DEFAULTS == {p.name: p.default for p in RUN_PARAMETERS}
+    for p in RUN_PARAMETERS:
+        assert f"[{p.option}" in text
+        # the help line as the table writes it, default included
+        assert "".join(p.help_text().split()) in text
+    unset = vars(_run_flags())
+    assert all(unset[name] is None for name in RUN_DEFAULTS)  # resolved later, with sources
+
+
+@pytest.mark.parametrize(("name", "flags", "toml"), [
+    ("coacd_threshold", ("--coacd-threshold", "2"), "coacd_threshold = 2.0"),
+    ("slice_thickness", ("--slice-thickness", "-1"), "slice_thickness = -1.0"),
+    ("audit_samples", ("--audit-samples", "-1"), "audit_samples = -1"),
+    ("slice_height", ("--slice-height", "nan"), "slice_height = nan"),
+])
+def test_a_flag_is_refused_by_the_check_a_config_file_gets(tmp_path, capsys, name, flags, toml):
+    path = tmp_path / "run.toml"
+    path.write_text(toml + "\n")
+    with pytest.raises(InvalidInput) as from_file:
+        load_config_file(path)
+    with pytest.raises(SystemExit) as exc:
+        _run_flags(*flags)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flags[0]}: {name}" in err
+    assert str(from_file.value).split(": ", 1)[1] in err
+
+
+def test_flags_give_the_values_the_table_reads():
+    args = _run_flags("--roi=-1,0,1,2", "--topic", "/a", "--topic", "/b", "--no-audit",
+                      "--object", "2", "--max-range", "inf", "--fingers", "3")
+    assert args.roi == (-1.0, 0.0, 1.0, 2.0) and args.topics == ["/a", "/b"]
+    assert args.audit is False and args.scene_object == 2 and args.fingers == 3
+    assert math.isinf(args.max_range)

@@ -24,53 +24,183 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from scan2cage.cage.budget import RUN_ROADMAP_VERTICES, RUN_WIDEN_MAX
 from scan2cage.cage.options import SolverOptions
 from scan2cage.errors import InvalidInput
-from scan2cage.geometry.box_margin import BOX_MARGIN, check_box_margin
+from scan2cage.geometry.box_margin import BOX_MARGIN, BOX_MARGIN_RANGE, check_box_margin
 from scan2cage.geometry.simplify_options import MIN_FACETS, SimplifyOptions
 from scan2cage.perception.assumptions import SensorAssumptions
 
 __all__ = [
     "ASSUMPTION_NAMES",
     "RUN_DEFAULTS",
+    "RUN_PARAMETERS",
     "LogFacts",
     "RunConfig",
+    "RunParameter",
+    "check_setting",
     "load_config_file",
     "resolve_config",
     "settings_from",
 ]
 
-#: Run parameters and their defaults (None: taken from the log or derived, see resolve_config).
-RUN_DEFAULTS: dict[str, Any] = {
-    "fingers": 2,
-    "finger_radius": 0.010,  # metres: disc (2D) / sphere (3D) / vertical cylinder (slice)
-    "dispersion": "pairwise",
-    "ceiling": None,
-    "margin": BOX_MARGIN,
-    "rel_tol": SolverOptions.rel_tol,
-    "space": "auto",  # 3D logs: "auto" (3D, else the planar slice), "3d", "plane"
-    "slice_height": None,  # metres; None: middle of the object's height range
-    "slice_thickness": 0.0,  # metres; fingers move in the slab of this thickness
-    "simplify_tolerance": None,  # metres; None: one grid cell, at most finger_radius / 10
-    "roi": None,
-    "fixed_frame": None,
-    "topics": None,
-    "z_cut": None,
-    "max_range": math.inf,
-    "max_tf_gap": None,  # seconds; None: derived per /tf edge from the log's TF rate
-    "scene_object": 1,  # 3D logs without a ROI: which object on the support plane (1: largest)
-    "audit": True,
-    "audit_samples": 6,  # sampled formations per caging set, besides the representative
-    "coacd_threshold": SimplifyOptions.threshold,  # 3D caging: CoACD concavity threshold
-    "max_convex_hull": SimplifyOptions.max_convex_hull,  # 3D caging: most pieces per bound
-    "max_facets": SimplifyOptions.max_facets,  # 3D caging: most facets per piece
-}
+def read_int(text: str) -> int:
+    """A flag's whole number (ValueError saying what was expected)."""
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"expected a whole number, got {text!r}") from None
+
+
+def read_float(text: str) -> float:
+    """A flag's number; ``inf`` too (ValueError saying what was expected)."""
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"expected a number, got {text!r}") from None
+
+
+def read_box(text: str) -> tuple[float, ...]:
+    """A flag's region of interest: 4 (2D) or 6 (3D) comma-separated numbers.
+
+    >>> read_box("0,0,1,2")
+    (0.0, 0.0, 1.0, 2.0)
+    """
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"BOX must be comma-separated numbers, got {text!r}") from None
+    if len(values) not in (4, 6):
+        raise ValueError(f"BOX needs 4 numbers (2D: xmin,ymin,xmax,ymax) or 6 "
+                         f"(3D: xmin,ymin,zmin,xmax,ymax,zmax), got {len(values)}")
+    return values
+
+
+@dataclass(frozen=True)
+class RunParameter:
+    """One run parameter: its default, how a flag's text is read, and what ``--help`` says.
+
+    ``read`` turns a flag's text into a value (ValueError if it is none), which is then
+    checked as a config file's value is (:func:`check_setting`). ``help`` says what the
+    parameter means; ``--help`` adds the default: ``default_help`` where the default is
+    found in the log or derived (``default`` None), else the value itself. ``flag`` is
+    ``--name-with-dashes`` unless given; ``group`` names the ``--help`` section; a
+    ``repeatable`` flag's values make a list.
+    """
+
+    name: str
+    default: Any
+    read: Callable[[str], Any] | None
+    help: str
+    group: str = "caging"
+    choices: tuple[str, ...] | None = None
+    metavar: str | None = None
+    default_help: str | None = None
+    flag: str | None = None
+    repeatable: bool = False
+
+    @property
+    def option(self) -> str:
+        """The command-line flag."""
+        return self.flag or "--" + self.name.replace("_", "-")
+
+    def help_text(self) -> str:
+        """``help`` with the default stated (a switch's default is its absence)."""
+        if self.read is None:
+            return self.help
+        if self.default_help is not None:
+            return f"{self.help} (default: {self.default_help})"
+        shown = f"{self.default:g}" if isinstance(self.default, float) else self.default
+        return f"{self.help} (default {shown})"
+
+
+#: The box margin's --help (``cage`` states it too)
+MARGIN_HELP = (f"box margin around P⁺ as a fraction of its size, {BOX_MARGIN_RANGE[0]:g} to "
+               f"{BOX_MARGIN_RANGE[1]:g}: every margin in this range gives the same answer "
+               "(tolerances are relative to P⁺'s size); beyond it the box's rounding would "
+               "change the answer, so other values are refused")
+#: The --help of ``rel_tol`` (``cage`` states it too)
+REL_TOL_HELP = "decisions d < d* are taken as d < d* − rel_tol·scale²"
+#: The --help section of the CoACD knobs (``cage`` has them too)
+MESH_GROUP = "3D meshes: convex pieces (P⁻ only shrinks, P⁺ only grows)"
+#: The --help of ``max_tf_gap``'s default (``bounds`` states it too)
+MAX_TF_GAP_DEFAULT = ("1.5 × each /tf edge's median sample interval, so one dropped sample is "
+                      "caught")
+#: The --help of ``scene_object`` (``bounds`` states it too)
+OBJECT_HELP = ("3D logs that record no region of interest: bound object K of those found "
+               "standing on the largest horizontal plane, largest first; `info` lists them")
+
+#: Every run parameter (``run``, ``batch``, the TOML config): the one place its default,
+#: its flag and its help are written. None as a default: taken from the log or derived,
+#: see :func:`resolve_config`.
+RUN_PARAMETERS: tuple[RunParameter, ...] = (
+    RunParameter("fingers", 2, read_int, "number of fingers φ ≥ 2", metavar="N"),
+    RunParameter("finger_radius", 0.010, read_float, "finger radius in metres: discs in 2D, "
+                 "vertical cylinders in a slice, spheres in 3D; 0: the paper's point fingers",
+                 metavar="R"),
+    RunParameter("dispersion", "pairwise", str, "pairwise: sum of squared distances of all "
+                 "finger pairs (the paper's); ring: neighbours on a cycle only, solved with OSQP",
+                 choices=("pairwise", "ring")),
+    RunParameter("ceiling", None, read_float, "largest dispersion the gripper reaches (m²): "
+                 "exact below it, much faster", metavar="D",
+                 default_help="none, every dispersion exact"),
+    RunParameter("margin", BOX_MARGIN, read_float, MARGIN_HELP, metavar="M"),
+    RunParameter("rel_tol", SolverOptions.rel_tol, read_float, REL_TOL_HELP, metavar="TOL"),
+    RunParameter("space", "auto", str, "3D logs: cage in 3D ('3d'), in the plane at "
+                 "--slice-height ('plane'), or 3D falling back to the plane ('auto'); the "
+                 "result says which ran", choices=("auto", "3d", "plane")),
+    RunParameter("slice_height", None, read_float, "height (m, fixed frame) of the plane 3D "
+                 "logs are caged in", metavar="Z", default_help="halfway between the z-cut and "
+                 "the ROI top, else the ROI's middle"),
+    RunParameter("slice_thickness", 0.0, read_float, "fingers move in a slab this thick (m) "
+                 "around the slice; 0: the plane", metavar="H"),
+    RunParameter("simplify_tolerance", None, read_float, "2D bounds are simplified by TAU "
+                 "metres, P⁻ only shrinking, P⁺ only growing; 0: off", metavar="TAU",
+                 default_help=f"one grid cell, at most a tenth of the finger radius, widened "
+                 f"by √2 steps up to {RUN_WIDEN_MAX:g}× while the roadmap would exceed "
+                 f"{RUN_ROADMAP_VERTICES:,} vertices, with a warning"),
+    RunParameter("roi", None, read_box, "region of interest in the fixed frame, metres: "
+                 "xmin,ymin,xmax,ymax (2D) or xmin,ymin,zmin,xmax,ymax,zmax (3D)",
+                 group="bounds", metavar="BOX", default_help="the log's scan2cage.scene "
+                 "metadata"),
+    RunParameter("fixed_frame", None, str, "frame the bounds are expressed in",
+                 group="bounds", metavar="FRAME", default_help="the log's scene metadata, "
+                 "else the root of the TF tree"),
+    RunParameter("topics", None, str, "read only this range topic; repeatable",
+                 group="bounds", metavar="TOPIC", flag="--topic", repeatable=True,
+                 default_help="every topic of a supported type"),
+    RunParameter("z_cut", None, read_float, "3D: ignore everything below this height in the "
+                 "fixed frame: a table top under the object", group="bounds", metavar="Z",
+                 default_help="a synthetic log's declared table height, else none"),
+    RunParameter("max_range", math.inf, read_float, "reach of PointCloud2 sensors, which do "
+                 "not record it, in metres; inf: unlimited", group="bounds", metavar="M",
+                 default_help="unlimited"),
+    RunParameter("max_tf_gap", None, read_float, "never interpolate a pose between TF samples "
+                 "farther apart than this; such messages are skipped and counted",
+                 group="bounds", metavar="SECONDS", default_help=MAX_TF_GAP_DEFAULT),
+    RunParameter("scene_object", 1, read_int, OBJECT_HELP, group="bounds", metavar="K",
+                 flag="--object"),
+    RunParameter("audit", True, None, "skip the soundness audit against a synthetic log's "
+                 "ground truth", flag="--no-audit"),
+    RunParameter("audit_samples", 6, read_int, "formations sampled per caging set for the "
+                 "audit, besides its representative", metavar="N"),
+    RunParameter("coacd_threshold", SimplifyOptions.threshold, read_float, "CoACD concavity "
+                 "threshold in (0, 1]: smaller = more, tighter pieces", group=MESH_GROUP,
+                 metavar="C"),
+    RunParameter("max_convex_hull", SimplifyOptions.max_convex_hull, read_int, "most convex "
+                 "pieces per bound", group=MESH_GROUP, metavar="N"),
+    RunParameter("max_facets", SimplifyOptions.max_facets, read_int, "most facets per piece: "
+                 "fewer = fewer cells, looser bounds", group=MESH_GROUP, metavar="F"),
+)
+#: Run parameters and their defaults
+RUN_DEFAULTS: dict[str, Any] = {p.name: p.default for p in RUN_PARAMETERS}
 ASSUMPTION_NAMES = tuple(f.name for f in dataclasses.fields(SensorAssumptions))
-_CHOICES = {"dispersion": ("pairwise", "ring"), "space": ("auto", "3d", "plane")}
+_CHOICES = {p.name: p.choices for p in RUN_PARAMETERS if p.choices}
 #: generation.json "assumptions" keys → SensorAssumptions fields (range noise separately).
 _FROM_GENERATION = {
     "min_wall_thickness_m": "min_thickness",
@@ -118,7 +248,7 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
         if name == "assumptions":     # once flags and the log's values join them
             continue
         try:
-            _check_config_value(name, value)
+            check_setting(name, value)
         except InvalidInput as exc:
             raise InvalidInput(f"{path}: {exc}") from exc
     defaults = SensorAssumptions()
@@ -133,9 +263,9 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def _check_config_value(name: str, value: Any) -> None:
-    """One run parameter of a config file, as ``_check`` takes it (InvalidInput if not)."""
-    if name == "roi" and not (isinstance(value, list) and len(value) in (4, 6) and all(
+def check_setting(name: str, value: Any) -> None:
+    """One run parameter of a config file or a flag, on its own (InvalidInput if not)."""
+    if name == "roi" and not (isinstance(value, list | tuple) and len(value) in (4, 6) and all(
             isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
         raise InvalidInput(f"roi must be a list of 4 (2D) or 6 (3D) numbers, got {value!r}")
     if name in ("z_cut", "max_range", "slice_height") and (
@@ -143,7 +273,7 @@ def _check_config_value(name: str, value: Any) -> None:
         raise InvalidInput(f"{name} must be a number, got {value!r}")
     if name == "fixed_frame" and not isinstance(value, str):
         raise InvalidInput(f"fixed_frame must be a frame name, got {value!r}")
-    if name == "topics" and not (isinstance(value, list)
+    if name == "topics" and not (isinstance(value, list | tuple)
                                  and all(isinstance(v, str) for v in value)):
         raise InvalidInput(f"topics must be a list of topic names, got {value!r}")
     try:
