@@ -11,6 +11,7 @@ import numpy as np
 
 from scan2cage.cage.dispersion import DISPERSIONS, Dispersion, make_dispersion
 from scan2cage.errors import InvalidInput
+from scan2cage.tolerances import REL_TOL
 
 __all__ = ["CageMap", "CagingSet", "QueryResult"]
 
@@ -179,7 +180,7 @@ class CageMap:
                                    f"representative or vertex count)")
 
     def _cells_of(self, point: np.ndarray) -> list[int]:
-        tol = 1e-9 * self.scale
+        tol = REL_TOL * self.scale
         inside = (self.cell_A @ point <= self.cell_b + tol)
         ok = np.logical_and.reduceat(inside, self.cell_off[:-1])
         return [int(i) for i in np.flatnonzero(ok)]

@@ -21,6 +21,7 @@ import scipy.sparse as sp
 
 from scan2cage.cage.complex import CellComplex
 from scan2cage.cage.dispersion import Dispersion
+from scan2cage.tolerances import REL_TOL
 
 __all__ = ["reference_dstar"]
 
@@ -68,7 +69,7 @@ def reference_dstar(
     """d* of every ordered vertex (cell tuple) and counts/seconds of the work done."""
     t0 = time.perf_counter()
     phi, n, eta = dispersion.fingers, cx.n_cells, cx.dimension
-    tol = 1e-9 * cx.scale
+    tol = REL_TOL * cx.scale
     W = dispersion.weights
     if all_edges:
         near = _touching(cx, tol)

@@ -29,10 +29,10 @@ from scan2cage.geometry.polyhedron import (
     to_convex_polytope,
 )
 from scan2cage.geometry.polytope import ConvexPolytope
+from scan2cage.tolerances import REL_TOL
 
 __all__ = ["REL_TOL", "build_spatial_complex", "shared_facets"]
 
-REL_TOL = 1e-9
 # contacts thinner than this × the tolerance are rounding: lower-dimensional
 _MIN_WIDTH = 1e-3
 _IN, _OUT = -1, -2

@@ -35,6 +35,7 @@ from shapely.geometry.base import BaseGeometry
 
 from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.geometry.planar import fill_holes
+from scan2cage.tolerances import ROUNDING_SLACK
 
 __all__ = ["ARC_SEGMENTS", "check_finger_radius", "dilate_inner", "dilate_outer"]
 
@@ -42,7 +43,7 @@ __all__ = ["ARC_SEGMENTS", "check_finger_radius", "dilate_inner", "dilate_outer"
 ARC_SEGMENTS = 8
 #: GEOS simplifies buffer input by this share of the distance (may move it outwards).
 _GEOS_SIMPLIFY_FACTOR = 0.01
-_INWARD = (1 - 1e-9) / (1 + _GEOS_SIMPLIFY_FACTOR)
+_INWARD = (1 - ROUNDING_SLACK) / (1 + _GEOS_SIMPLIFY_FACTOR)
 
 
 def check_finger_radius(radius: object, where: str = "finger radius") -> float:

@@ -74,6 +74,7 @@ from scan2cage.geometry.polyhedron import (
     to_convex_polytope,
 )
 from scan2cage.geometry.simplify_options import SimplifyOptions
+from scan2cage.tolerances import REL_TOL
 
 __all__ = [
     "SimplifyOptions",
@@ -88,7 +89,6 @@ __all__ = [
     "union_volume",
 ]
 
-REL_TOL = 1e-9  # geometric decisions, × the mesh's size
 
 
 def _import_coacd():

@@ -56,6 +56,7 @@ from scan2cage.multiview.visibility import seen_through
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.bounds import Bounds, validate_roi
 from scan2cage.perception.volume import VolumeCarver
+from scan2cage.tolerances import ROUNDING_SLACK
 
 __all__ = ["MultiviewOptions", "MultiviewRays", "carve", "multiview_bounds", "multiview_rays"]
 
@@ -234,7 +235,7 @@ def _noise_cap(opts: MultiviewOptions, a: SensorAssumptions) -> float:
     """The largest ε a carved ray may have: the option (default 0.45·t), below t/2."""
     cap = (opts.max_carving_noise_m if opts.max_carving_noise_m is not None
            else 0.45 * a.min_thickness)
-    return min(cap, 0.5 * a.min_thickness * (1 - 1e-9))
+    return min(cap, 0.5 * a.min_thickness * (1 - ROUNDING_SLACK))
 
 
 def _report(rays: MultiviewRays) -> dict[str, Any]:

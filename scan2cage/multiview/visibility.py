@@ -25,6 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from scan2cage.ingest.records import RayBundle
+from scan2cage.tolerances import ROUNDING_SLACK
 
 __all__ = ["seen_through"]
 
@@ -44,7 +45,7 @@ def seen_through(bundles: list[RayBundle], points: np.ndarray, eps: np.ndarray,
         offset = points[todo] - b.origin
         dist = np.linalg.norm(offset, axis=1)
         sine = np.minimum(fraction * eps[todo] / np.maximum(dist, 1e-300), 1.0)
-        chord = 2 * np.sin(np.arcsin(sine) / 2) * (1 + 1e-9)
+        chord = 2 * np.sin(np.arcsin(sine) / 2) * (1 + ROUNDING_SLACK)
         tree = cKDTree(directions)
         candidates = tree.query_ball_point(offset / dist[:, None], chord)
         for k, rays in enumerate(candidates):

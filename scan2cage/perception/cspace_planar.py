@@ -35,6 +35,7 @@ from scan2cage.geometry.cspace import check_finger_radius, dilate_inner, dilate_
 from scan2cage.geometry.planar import fill_holes
 from scan2cage.perception.grid import cell_span, mask_polygons
 from scan2cage.perception.surface import SurfaceElements
+from scan2cage.tolerances import ROUNDING_SLACK
 
 __all__ = ["MAX_BARRIER_CELLS", "MAX_EXACT_ELEMENTS", "PlanarCSpace", "barrier_polygons",
            "planar_cspace"]
@@ -98,7 +99,8 @@ def barrier_polygons(surface: SurfaceElements, radius: float, box: tuple[float, 
     """⋃ E_k ⊕ B(radius − w_k) inside ``box`` (rounded inwards), and its counts."""
     use = surface.usable(radius)
     seg = np.ascontiguousarray(surface.vertices[use], dtype=float)
-    reach = np.ascontiguousarray(radius - surface.tolerance[use], dtype=float) * (1 - 1e-9)
+    reach = np.ascontiguousarray(radius - surface.tolerance[use], dtype=float) \
+        * (1 - ROUNDING_SLACK)
     stats = {"elements": len(surface), "elements_used": int(use.sum()),
              "elements_skipped_tolerance_not_below_radius": int((~use).sum())}
     if not len(seg):

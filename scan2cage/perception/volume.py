@@ -67,6 +67,7 @@ from scan2cage.perception.grid import (
 from scan2cage.perception.surface import SurfaceElements
 from scan2cage.perception.surface_volume import volume_surface
 from scan2cage.perception.tangent_balls import depth_band, tilt_limits_3d
+from scan2cage.tolerances import ROUNDING_SLACK
 
 __all__ = ["VolumeCarver", "volume_bounds"]
 
@@ -303,7 +304,7 @@ def _band_maps(face, g, slot, lams, cos_g, sin_g, radius, shrink):
                                 cy = y0 + (j + (c >> 1)) * dy
                                 alpha = max(alpha, math.hypot(g[n, 0] - cx, g[n, 1] - cy))
                             lo, hi = depth_band(lams[n], cos_g[n], sin_g[n],
-                                                alpha * (1.0 + 1e-9), radius, shrink)
+                                                alpha * (1.0 + ROUNDING_SLACK), radius, shrink)
                             if hi > lo and hi - lo > far[j, i] - near[j, i]:
                                 near[j, i] = lo
                                 far[j, i] = hi
