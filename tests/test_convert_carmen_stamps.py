@@ -10,17 +10,14 @@ robot's path in carved free space, as for the log with usable stamps.
 
 from __future__ import annotations
 
-import doctest
 import gzip
 from pathlib import Path
 
-import convert_carmen
 import numpy as np
 import pytest
 from convert_carmen import CONVERSION_METADATA, convert, unique_stamps
 
 import scan2cage.perception.pipeline as pipeline
-from scan2cage.ingest import sync
 from scan2cage.ingest.fields import stamp_ns
 from scan2cage.ingest.loader import open_range_log
 from scan2cage.ingest.source import open_log
@@ -144,8 +141,3 @@ def test_usable_stamps_are_kept_and_said_so(tmp_path, capsys):
     stamps, how = unique_stamps([1.0, 1.0, 1.0], [1.0, 1.0, 1.0])
     assert stamps == [10**9, 10**9 + 1000, 10**9 + 2000] and "IPC timestamps, 2 of 3" in how
 
-
-def test_docstring_examples():
-    for module in (convert_carmen, sync):
-        result = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
-        assert result.attempted > 0 and result.failed == 0

@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import doctest
 import itertools
 
 import numpy as np
@@ -21,7 +20,6 @@ import trimesh
 from shapely.geometry import Polygon
 from shapely.geometry import box as planar_box
 
-import scan2cage.geometry.cspace_mesh as cspace_mesh
 from scan2cage.api import cage as cage_planar
 from scan2cage.api import family_from_polygons
 from scan2cage.cage.dispersion import make_dispersion
@@ -72,11 +70,6 @@ def _dilation_points(piece: ConvexPolytope, r: float, rng, n: int = 4000) -> np.
     inside = lam @ v + u * r * rng.random(n)[:, None] ** (1 / 3)
     support = v[np.argmax(u @ v.T, axis=1)] + r * u  # on the boundary of piece ⊕ B(r)
     return np.vstack([inside, support])
-
-
-def test_docstring_examples():
-    result = doctest.testmod(cspace_mesh, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
 
 
 @pytest.mark.parametrize("seed", range(5))

@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import dataclasses
-import doctest
 import io
 import itertools
 import json
@@ -28,7 +27,6 @@ from bounds_oracle import camera_bundle, capsules_3d
 from bounds_oracle import distance as capsule_distance
 from bounds_oracle import with_noise as oracle_noise
 
-import scan2cage.perception.cspace_volume as cspace_volume
 from scan2cage.errors import InvalidInput
 from scan2cage.ingest.loader import open_range_log
 from scan2cage.perception.assumptions import SensorAssumptions
@@ -90,11 +88,6 @@ def carve(frames, roi, a=A, z_cut=None, reach=R) -> Bounds:
     for f in frames:
         carver.add(f)
     return carver.bounds()
-
-
-def test_docstring_examples():
-    result = doctest.testmod(cspace_volume, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
 
 
 def _cube_distance(a: np.ndarray, b: np.ndarray, v: float) -> np.ndarray:

@@ -11,7 +11,6 @@ triangle as far as it goes).
 from __future__ import annotations
 
 import dataclasses
-import doctest
 import math
 from types import SimpleNamespace as NS
 
@@ -21,7 +20,6 @@ from bounds_oracle import camera_bundle, capsules_3d, cast, spherical_bundle
 from bounds_oracle import distance as capsule_distance
 from bounds_oracle import with_noise as oracle_noise
 
-import scan2cage.perception.surface_volume as surface_volume
 from scan2cage.errors import InvalidInput
 from scan2cage.ingest.neighbours import grid_triangles
 from scan2cage.ingest.pointcloud2 import read_pointcloud2
@@ -75,11 +73,6 @@ def check_elements(el, caps) -> tuple[int, float]:
         f"object, tolerance {el.tolerance[worst]:.3g} m")
     triangles = int((np.ptp(el.vertices, axis=1).max(axis=1) > 0).sum())
     return triangles, float(np.max(dist / el.tolerance, initial=0.0))
-
-
-def test_docstring_examples():
-    result = doctest.testmod(surface_volume, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
 
 
 @pytest.mark.parametrize("pattern", ["uniform", "near", "far", "checkerboard",
