@@ -21,10 +21,10 @@ from scan2cage.cage.complex import CellComplex
 from scan2cage.errors import InvalidGeometry
 from scan2cage.geometry.family import BOX_MARGIN, ShapeFamily
 from scan2cage.geometry.polytope import ConvexPolytope
+from scan2cage.tolerances import REL_TOL
 
 __all__ = ["REL_TOL", "build_spatial_complex", "shared_facets"]
 
-REL_TOL = 1e-9
 # contacts thinner than this × the tolerance are rounding: lower-dimensional
 _MIN_WIDTH = 1e-3
 _IN, _OUT = -1, -2

@@ -63,6 +63,7 @@ from scan2cage.geometry.family import ShapeFamily
 from scan2cage.geometry.mesh import clean_mesh, read_mesh
 from scan2cage.geometry.polytope import ConvexPolytope, nearest_points
 from scan2cage.geometry.simplify_options import SimplifyOptions
+from scan2cage.tolerances import REL_TOL
 
 __all__ = [
     "SimplifyOptions",
@@ -77,7 +78,6 @@ __all__ = [
     "union_volume",
 ]
 
-REL_TOL = 1e-9  # geometric decisions, × the mesh's size
 
 
 def _import_coacd():
