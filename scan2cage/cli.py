@@ -204,17 +204,19 @@ def add_assumption_flags(p: argparse.ArgumentParser) -> None:
                            help=f"{meaning}; default {default}")
 
 
-def _bounds_assumptions(args: argparse.Namespace):
-    """The assumptions of ``bounds``, resolved exactly as ``run`` resolves them: the flags,
-    then the log's declared values, then the defaults (``app.config.resolve_config``); and
-    the log's kind of data, probed once."""
+def _bounds_config(args: argparse.Namespace):
+    """The parameters of ``bounds``, resolved exactly as ``run`` resolves them: the flags,
+    then the log's declared values (assumptions, a synthetic log's table height as the
+    z-cut), then the defaults (``app.config.resolve_config``); and the log's facts, probed
+    once."""
     from scan2cage.app.config import ASSUMPTION_NAMES, resolve_config, settings_from
     from scan2cage.app.probe import probe_log
 
-    settings = settings_from({"topics": args.topics, "fixed_frame": args.fixed_frame,
-                              **{name: getattr(args, name) for name in ASSUMPTION_NAMES}})
+    settings = settings_from({name: getattr(args, name) for name in (
+        "roi", "fixed_frame", "topics", "z_cut", "max_range", "max_tf_gap", "scene_object",
+        *ASSUMPTION_NAMES)})
     facts, _ = probe_log(args.log, settings)
-    return resolve_config(settings, facts).assumptions, facts.kind
+    return resolve_config(settings, facts), facts
 
 
 _LOG_HELP = ("the recording: MCAP (.mcap), rosbag2 (.db3, or the bag's folder) or ROS 1 "
@@ -252,15 +254,14 @@ def _add_bounds(sub) -> None:
                    "replaced when it is empty or an earlier 'bounds' output, else refused")
     p.add_argument("--force", action="store_true", help="replace OUT even when it is not an "
                    "earlier output of this command (a file, a folder of other files)")
-    _add_parameter_flags(p, ("roi", "fixed_frame", "topics"), defaults=True)
-    p.add_argument("--z-cut", type=float, metavar="Z", help="3D: ignore everything below this "
-                   "height in the fixed frame (a table top under the object)")
-    _add_parameter_flags(p, ("max_range", "max_tf_gap", "scene_object"), defaults=True)
+    # unset flags stay None: the log's declared values come next, then the defaults, as
+    # for `run`
+    _add_parameter_flags(p, ("roi", "fixed_frame", "topics", "z_cut", "max_range",
+                             "max_tf_gap", "scene_object"))
     add_assumption_flags(p)
     _add_progress(p)
     from scan2cage.app.config import ASSUMPTION_NAMES
 
-    # unset flags stay None: the log's declared assumptions come next, as for `run`
     p.set_defaults(run=_run_bounds, **dict.fromkeys(ASSUMPTION_NAMES))
 
 
@@ -280,13 +281,14 @@ def _run_bounds(args: argparse.Namespace) -> int:
     mode = _progress(args)  # a bar: the messages read; lines: the stages
     stages = StageProgress("bounds", _BOUNDS_STAGES, mode if mode == "lines" else "none")
     stages.start("ingest")
-    assumptions, kind = _bounds_assumptions(args)
+    cfg, facts = _bounds_config(args)
     stages.start("bounds")
-    bounds = bounds_from_log(args.log, args.fixed_frame, args.roi, assumptions,
-                             topics=args.topics, z_cut=args.z_cut, max_range=args.max_range,
-                             max_tf_gap=args.max_tf_gap, progress=mode == "bar",
-                             scene_object=args.scene_object, kind=kind,
-                             threads=library_threads())
+    bounds = bounds_from_log(args.log, cfg.fixed_frame, cfg.roi, cfg.assumptions,
+                             topics=cfg.topics, max_range=cfg.max_range,
+                             max_tf_gap=cfg.max_tf_gap,
+                             z_cut=cfg.z_cut if facts.dimension == 3 else None,
+                             progress=mode == "bar", scene_object=cfg.scene_object,
+                             kind=facts.kind, threads=library_threads())
     stages.start("write")
     write_bounds(bounds, out, extra=lambda folder: write_scene_mcap(
         folder / "scene.mcap", bounds_scene_doc(bounds, args.log), folder, bounds))

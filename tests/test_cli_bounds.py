@@ -169,3 +169,23 @@ def test_bounds_resolves_assumptions_as_run_does(tmp_path):
     assert main(["bounds", str(log), "-o", str(flagged), "--range-noise", "0.002"]) == 0
     assert json.loads((flagged / "bounds.json").read_text())["assumptions"]["range_noise"] \
         == 0.002  # a flag still wins over the log
+
+
+def test_bounds_cuts_a_3d_log_at_its_declared_table_as_run_does(tmp_path):
+    """`bounds` took no z-cut unless given one while `run` takes a synthetic log's declared
+    table height, so the two wrote other 3D bounds for one log (the table in P⁺ or not)."""
+    log = SAMPLE / "l_bracket_depth16_random5_posenoise.mcap"
+    with open_log(log) as opened:
+        table = json.loads({a.name: a.data for a in opened.attachments()}["generation.json"])[
+            "support_plane_z_m"]
+    assert main(["bounds", str(log), "-o", str(tmp_path / "b")]) == 0
+    assert main(["run", str(log), "-o", str(tmp_path / "r"), "--no-audit"]) == 0
+    alone = json.loads((tmp_path / "b" / "bounds.json").read_text())
+    in_run = json.loads((tmp_path / "r" / "bounds" / "bounds.json").read_text())
+    assert alone["z_cut_m"] == table == in_run["z_cut_m"]
+    for key in ("outer_volume_m3", "inner_volume_m3", "grid_shape", "grid_origin_m"):
+        assert alone[key] == in_run[key], key
+    assert main(["bounds", str(log), "-o", str(tmp_path / "c"), "--z-cut", str(table - 0.05)]) \
+        == 0  # a flag still wins: the table top back in P⁺
+    lower = json.loads((tmp_path / "c" / "bounds.json").read_text())
+    assert lower["z_cut_m"] == table - 0.05 and lower["outer_volume_m3"] > alone["outer_volume_m3"]
