@@ -16,7 +16,7 @@ from multiview_helpers import Truth, render_log, reposed_log, soundness_samples,
 
 from scan2cage.errors import InvalidInput
 from scan2cage.ingest.loader import open_view_log
-from scan2cage.multiview.dense import DenseOptions, _fuse, _lr_check, dense_depth
+from scan2cage.multiview.dense import DenseOptions, _fuse, _inside, _lr_check, _place, dense_depth
 from scan2cage.multiview.pipeline import MultiviewOptions, carve, multiview_rays
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.volume import VolumeCarver
@@ -128,18 +128,33 @@ def test_views_without_baseline_are_counted_skips(runs):
         "no partner view with enough overlap and baseline": len(model.views)}
 
 
-def test_fuse_keeps_the_hull_of_agreeing_intervals():
-    ranges = np.array([[1.00, 1.00, 1.00, np.nan],
-                       [1.01, 1.50, np.nan, 1.0],
-                       [1.03, 1.60, np.nan, np.nan]])
-    eps = np.array([[0.01, 0.01, 0.01, np.nan],
-                    [0.02, 0.02, np.nan, 0.01],
-                    [0.005, 0.02, np.nan, np.nan]])
+def test_fuse_keeps_the_hull_of_agreeing_intervals_and_drops_contradictions():
+    ranges = np.array([[1.00, 1.00, 1.00, np.nan, 1.01],
+                       [1.01, 1.50, np.nan, 1.0, 1.01],
+                       [1.03, 1.60, np.nan, np.nan, 1.02]])
+    eps = np.array([[0.01, 0.01, 0.01, np.nan, 0.01],
+                    [0.02, 0.02, np.nan, 0.01, 0.02],
+                    [0.005, 0.02, np.nan, np.nan, 0.005]])
     r, e, dropped = _fuse(ranges, eps, 2)
-    # pixel 0: tightest [1.025, 1.035]; [0.99, 1.03] of pair 1 overlaps it, pair 0 does not
-    assert r[0] == pytest.approx((0.99 + 1.035) / 2) and e[0] == pytest.approx(0.0225)
+    # pixel 4: tightest [1.015, 1.025]; [1.00, 1.02] and [0.99, 1.03] both overlap it: the hull
+    assert r[4] == pytest.approx((0.99 + 1.03) / 2) and e[4] == pytest.approx(0.02)
+    # pixel 0: tightest [1.025, 1.035]; pair 1 [0.99, 1.03] overlaps it, but pair 0 [0.99, 1.01]
+    # does not: under the 1 px assumption every interval holds the truth, so some pair broke
+    # it (on the sample mug the tightest one, once: its hull with pair 1 missed the surface)
     # pixel 1: tightest pair 0 [0.99, 1.01], nothing overlaps; pixels 2, 3: one pair only
-    assert np.isnan(r[1:]).all() and np.isnan(e[1:]).all() and dropped == 3
+    assert np.isnan(r[:4]).all() and np.isnan(e[:4]).all() and dropped == 4
+
+
+def test_a_rectified_pixel_is_kept_only_with_all_of_its_neighbourhood():
+    disp = np.full((5, 6), 7.0, dtype=np.float32)
+    disp[2, 0] = np.nan  # a pixel that failed a check
+    kept = np.isfinite(_inside(disp, 1))
+    # the border has no full 3×3 (outside counts as failed), and the failed pixel's
+    # neighbours (rows 1–3, column 1) lose theirs
+    expect = np.zeros((5, 6), dtype=bool)
+    expect[1:4, 2:5] = True
+    assert kept.tolist() == expect.tolist()
+    assert np.array_equal(np.isfinite(_inside(disp, 0)), np.isfinite(disp))
 
 
 def test_left_right_check():
@@ -185,3 +200,50 @@ def test_views_without_enough_overlap_are_counted_skips(runs):
     assert result.bundles == [] and result.report["pixels_kept"] == 0
     assert result.report["skipped"] == {
         "no partner view with enough overlap and baseline": len(rays.model.views)}
+
+
+def test_rectified_images_hold_the_region_of_converging_wide_baseline_portraits():
+    """Two 360×640 portraits 40° apart, 5 m from the region: each rectified image gets its own
+    principal point, so the region lands inside both, and the disparity of every point is
+    f·B/z + the offset (projected here with the rectifying rotations, independently)."""
+    import cv2
+
+    from scan2cage.ingest.camera import CameraModel
+
+    k = np.array([[458.0, 0, 179.5], [0, 458.0, 319.5], [0, 0, 1]])
+    cam = CameraModel(360, 640, k, "none")
+    poses = []
+    for angle in np.radians([-20.0, 20.0]):
+        centre = 5.0 * np.array([np.sin(angle), 0.0, -np.cos(angle)])
+        z = -centre / np.linalg.norm(centre)  # looks at the origin; optical y down (world -y)
+        y = np.array([0.0, 1.0, 0.0])
+        x = np.cross(y, z)
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = np.stack([x, y, z], axis=1), centre
+        poses.append(pose)
+    pa, pb = poses
+    rel = np.linalg.inv(pb) @ pa
+    r1, r2, p1, p2, *_ = cv2.stereoRectify(k, np.zeros(5), k, np.zeros(5), (360, 640),
+                                           rel[:3, :3], rel[:3, 3:].copy(),
+                                           flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1)
+    shift = p2[0, 3]
+    baseline = abs(shift) / p1[0, 0]
+    crop = (-0.5, -0.5, -0.5, 0.5, 0.5, 0.5)
+    rng = np.random.default_rng(1)
+    points = rng.uniform(-0.5, 0.5, (200, 3))
+    # principal points aligned (cv2's own P1): a large part of the region is off the
+    # 360-px-wide image (41 % of these points)
+    za = (r1 @ (np.linalg.inv(pa)[:3, :3] @ points.T + np.linalg.inv(pa)[:3, 3:]))
+    assert np.mean(np.abs(p1[0, 0] * za[0] / za[2] + p1[0, 2] - 179.5) > 180) > 0.3
+    placed = _place(cam, cam, k, np.zeros(5), k, np.zeros(5), r1, r2, pa, pb, crop, False,
+                    shift < 0, baseline, 4.0, 6.0, DenseOptions())
+    q1, q2, (w, h), f, offset = placed
+    assert f == pytest.approx(458.0)  # 40° at 4–6 m needs no coarser pixels here
+    x = {}
+    for name, pose, r, p in (("a", pa, r1, q1), ("b", pb, r2, q2)):
+        local = r @ (np.linalg.inv(pose)[:3, :3] @ points.T + np.linalg.inv(pose)[:3, 3:])
+        u, v = p[0, 0] * local[0] / local[2] + p[0, 2], p[1, 1] * local[1] / local[2] + p[1, 2]
+        assert np.all((u >= 0) & (u < w) & (v >= 0) & (v < h)), name
+        x[name] = u
+    d = x["a"] - x["b"] if shift < 0 else x["b"] - x["a"]  # oriented: a left
+    assert np.allclose(d, f * baseline / za[2] + offset, atol=1e-6)

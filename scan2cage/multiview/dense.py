@@ -7,16 +7,21 @@ Steps, for the views registered in a :class:`~scan2cage.multiview.sfm.SparseMode
    [``min_angle_deg``, ``max_angle_deg``] and which see at least
    ``min_overlap`` of those points (the sparse tracks say which view sees
    what); best = angle nearest ``target_angle_deg``. A pair serves both views.
-2. *Rectification* with the known relative pose (``cv2.stereoRectify`` on
-   the CameraInfo intrinsics and distortion, principal points aligned), on
-   copies of the images scaled to the longest side ``max_side``; vertical
-   baselines are transposed and right-to-left ones mirrored so that
-   ``cv2.StereoSGBM`` always sees a left and a right image.
+2. *Rectification* with the known relative pose (``cv2.stereoRectify``'s rotations on
+   the CameraInfo intrinsics and distortion) of copies of the images scaled to the
+   longest side ``max_side``; each rectified image gets its own principal point along
+   the baseline and its own size, so that it holds what its view sees of the region
+   (converging wide-baseline views fall off images whose principal points are aligned),
+   and a focal length below the grid's where the region's disparities would need more
+   than ``max_disparities`` (coarser pixels: a larger ε, step 5). Vertical baselines are
+   transposed and right-to-left ones mirrored so that ``cv2.StereoSGBM`` always sees a
+   left and a right image.
 3. *Matching*: SGBM both ways over the disparities of the region of interest
-   (narrowed to the depths of the pair's shared sparse points ± ``depth_margin``);
+   (narrowed to the depths of the sparse points either view sees there ± ``depth_margin``);
    a pixel is kept when the two disparity maps agree within
-   ``lr_tolerance_px`` (left-right check) and its window has texture
-   (grey-level deviation ≥ ``min_texture``).
+   ``lr_tolerance_px`` (left-right check), its window has texture
+   (grey-level deviation ≥ ``min_texture``) and every pixel within ``rim_px``
+   passed these checks too.
 4. *Depth on the view's own grid*: each pixel of the view's virtual pinhole
    grid (:func:`~scan2cage.multiview.rays.virtual_pinhole`) maps into the
    rectified image by a homography; its disparity is the bilinear blend of
@@ -30,8 +35,9 @@ Steps, for the views registered in a :class:`~scan2cage.multiview.sfm.SparseMode
    largest angle per pixel of a pinhole) of the partner's ray to X̂; the
    reference ray is the pixel's own; both poses are within e_t, e_r. So the
    baseline (through the ray angle), the depth and the pose error all enter.
-6. *Fusion*: a pixel survives when the intervals [r − ε, r + ε] of at least
-   ``min_pairs`` pairs overlap the tightest one; it gets the hull of those
+6. *Fusion*: a pixel survives when at least ``min_pairs`` pairs measured it and
+   the intervals [r − ε, r + ε] of all of them overlap the tightest one (disjoint
+   intervals contradict the assumption in some pair); it gets the hull of those
    intervals (sound when any one of them is). Pixels whose ε exceeds the cap
    are dropped and counted, and so are pixels on the rim of a depth region
    (a neighbour missing) or whose surface, from the fused map, is seen more
@@ -83,9 +89,10 @@ class DenseOptions:
     min_angle_deg: float = 5.0  # triangulation angle at the view's sparse points
     max_angle_deg: float = 45.0
     #: wider: smaller ε, but SGBM matches less of a curved surface, and false matches grow: on
-    #: the 24-view sample mug, 30° (unknown fraction 0.47) left 4 of 283,000 kept pixels
-    #: 1.1–1.6 ε in front of the surface after every check; 22° (0.58) none of 157,000
-    target_angle_deg: float = 22.0
+    #: the 24-view sample mug, 30° without ``rim_px`` and the all-pairs-agree rule left 5 of
+    #: 370,000 kept pixels 1.1–1.6 ε off the surface; with them none of 306,000 (unknown
+    #: fraction 0.55; 22° before them: 0.58)
+    target_angle_deg: float = 30.0
     min_overlap: float = 0.2  # fraction of the view's sparse points the partner sees too
     max_side: int = 640  # images are matched at this longest side at most
     #: longest side of each view's output ray grid (pixels sample the full-resolution
@@ -97,10 +104,15 @@ class DenseOptions:
     #: window) are not matched: SGBM's smoothing fills flat regions with guesses
     min_texture: float = 4.0
     max_disparities: int = 256  # widest disparity search per pair
-    #: the search covers the depths of the pair's shared sparse points in the region, each
+    #: the search covers the depths of the sparse points in the region either view sees, each
     #: way widened by this factor (all of the region when they are fewer than 10)
     depth_margin: float = 0.3
     lr_tolerance_px: float = 1.0  # left-right check
+    #: a rectified pixel is kept only when every pixel within this many of it passed the
+    #: checks too: on the sample mug, SGBM's fronto-parallel bias on steep surfaces left flat
+    #: patches 2–3 ε in front of the surface, agreeing in two pairs, at the edge of regions
+    #: that failed the checks (and a 1-pixel margin removed every one of them)
+    rim_px: int = 1
     #: the assumption the per-pixel ε rests on: a match that passed the checks is within
     #: this many rectified pixels of the true one
     disparity_error_px: float = 1.0
@@ -117,10 +129,11 @@ class DenseOptions:
         if not (self.neighbours >= 1 and self.min_pairs >= 1 and self.max_side >= 32
                 and self.grid_side >= 16 and self.block_size >= 1 and self.block_size % 2 == 1
                 and 16 <= self.max_disparities and 0 <= self.uniqueness_ratio <= 100
+                and self.rim_px >= 0
                 and self.min_texture >= 0):
             raise InvalidInput(f"dense options: need neighbours ≥ 1, min_pairs ≥ 1, max_side ≥ "
                                f"32, an odd block_size, max_disparities ≥ 16, a uniqueness "
-                               f"ratio in [0, 100] and min_texture ≥ 0, got {self}")
+                               f"ratio in [0, 100], min_texture ≥ 0 and rim_px ≥ 0, got {self}")
         if not 0 < self.max_incidence_deg <= 90:
             raise InvalidInput(f"dense option max_incidence_deg must be in (0, 90], got "
                                f"{self.max_incidence_deg!r}")
@@ -446,11 +459,29 @@ def _match_pair(model: SparseModel, pair: tuple[int, int], grids: dict[int, Came
                                                 flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1)
     vertical = abs(p2[1, 3]) > abs(p2[0, 3])
     shift = p2[1, 3] if vertical else p2[0, 3]  # = −f·B when b is "right" of a
-    f = p1[0, 0]
-    baseline = abs(shift) / f
+    baseline = abs(shift) / p1[0, 0]
     if not baseline > 0:
         return "pair with no baseline"
     mirror = shift > 0  # b left of a: mirror both so that a becomes the left image
+    # disparity search: the depths (in a's rectified frame) of the region's corners
+    inv_a = np.linalg.inv(pa)
+    corners = np.array([[x, y, z] for x in roi[0::3] for y in roi[1::3] for z in roi[2::3]])
+    z = (r1 @ (inv_a[:3, :3] @ corners.T + inv_a[:3, 3:]))[2]
+    z_near, z_far = max(float(z.min()), 0.05 * float(z.max())), float(z.max())
+    if not z_far > 0:
+        return "region of interest behind the camera"
+    seen = _seen_points(model, a, b, roi)
+    if len(seen) >= 10:  # narrow to the pair's sparse points in the region, with a margin
+        zs = (r1 @ (inv_a[:3, :3] @ seen.T + inv_a[:3, 3:]))[2]
+        z_near = max(z_near, float(zs.min()) / (1 + o.depth_margin))
+        z_far = min(z_far, float(zs.max()) * (1 + o.depth_margin))
+        if not z_near < z_far:
+            return "sparse points outside the region of interest"
+    placed = _place(ga, gb, ka, da, kb, db, r1, r2, pa, pb, crop, vertical, shift < 0,
+                    baseline, z_near, z_far, o)
+    if isinstance(placed, str):
+        return placed
+    p1, p2, size, f, offset = placed
 
     def orient(img):
         img = img.T if vertical else img
@@ -459,28 +490,16 @@ def _match_pair(model: SparseModel, pair: tuple[int, int], grids: dict[int, Came
     rect = []
     for view, k, d, r, p, g in ((a, ka, da, r1, p1, ga), (b, kb, db, r2, p2, gb)):
         mx, my = cv2.initUndistortRectifyMap(k, d, r, p, size, cv2.CV_32FC1)
-        rect.append(orient(cv2.remap(_grey(model.views[view].image, g), mx, my,
-                                     cv2.INTER_LINEAR, borderValue=0)))
-    # disparity search: the depths (in a's rectified frame) of the region's corners
-    corners = np.array([[x, y, z] for x in roi[0::3] for y in roi[1::3] for z in roi[2::3]])
-    z = (r1 @ (np.linalg.inv(pa)[:3, :3] @ corners.T + np.linalg.inv(pa)[:3, 3:]))[2]
-    z_near, z_far = max(float(z.min()), 0.05 * float(z.max())), float(z.max())
-    if not z_far > 0:
-        return "region of interest behind the camera"
-    shared = _shared_points(model, a, b, roi)
-    if len(shared) >= 10:  # narrow to the pair's sparse points in the region, with a margin
-        zs = (r1 @ (np.linalg.inv(pa)[:3, :3] @ shared.T + np.linalg.inv(pa)[:3, 3:]))[2]
-        z_near = max(z_near, float(zs.min()) / (1 + o.depth_margin))
-        z_far = min(z_far, float(zs.max()) * (1 + o.depth_margin))
-        if not z_near < z_far:
-            return "sparse points outside the region of interest"
-    d_lo = math.floor(f * baseline / z_far)
-    d_hi = math.ceil(f * baseline / z_near) + 1
+        grey = _grey(model.views[view].image, g)
+        coarser = min(g.k[0, 0], g.k[1, 1]) / f
+        if coarser > 1.25:  # sampled coarser than the grid: smooth first, against aliasing
+            grey = cv2.GaussianBlur(grey, (0, 0), (coarser - 1) / 2)
+        rect.append(orient(cv2.remap(grey, mx, my, cv2.INTER_LINEAR, borderValue=0)))
+    d_lo = math.floor(f * baseline / z_far + offset)
+    d_hi = math.ceil(f * baseline / z_near + offset) + 1
     left, right = rect
     clock["rectify"], tick = time.thread_time() - tick, time.thread_time()
-    span = min(16 * math.ceil((d_hi - d_lo) / 16), 16 * (o.max_disparities // 16))
-    if d_lo >= left.shape[1]:
-        return "disparities of the region exceed the image width"
+    span = 16 * math.ceil((d_hi - d_lo) / 16)
     # match only where the rays can reach the grown region (nothing else is carved)
     rows_l, cols_l = _window(crop, pa, r1, p1, vertical, mirror, left.shape)
     rows_r, cols_r = _window(crop, pb, r2, p2, vertical, mirror, left.shape)
@@ -492,22 +511,100 @@ def _match_pair(model: SparseModel, pair: tuple[int, int], grids: dict[int, Came
     clock["sgbm"], tick = time.thread_time() - tick, time.thread_time()
     disp_l = _lr_check(disp_l, disp_r, o.lr_tolerance_px, sign=-1)
     disp_r = _lr_check(disp_r, disp_l, o.lr_tolerance_px, sign=+1)
+    disp_l, disp_r = _inside(disp_l, o.rim_px), _inside(disp_r, o.rim_px)
     clock["checks"], tick = time.thread_time() - tick, time.thread_time()
     sides = []
     for view, r, p, disp in ((a, r1, p1, disp_l), (b, r2, p2, disp_r)):
         other = b if view == a else a
         g = outputs[view]
-        rng, eps = _depth_on_grid(g, r, p, disp, vertical, mirror, f, baseline,
+        rng, eps = _depth_on_grid(g, r, p, disp, vertical, mirror, f, baseline, offset,
                                   model.poses[view], model.poses[other][:3, 3], o, e_t, e_r)
         sides.append(_Side(view, g, rng, eps))
     clock["grid"] = time.thread_time() - tick
     return sides
 
 
-def _shared_points(model: SparseModel, a: int, b: int, roi: tuple[float, ...]) -> np.ndarray:
-    """The sparse points inside ``roi`` that views ``a`` and ``b`` both observe."""
+def _place(ga: CameraModel, gb: CameraModel, ka: np.ndarray, da: np.ndarray, kb: np.ndarray,
+           db: np.ndarray, r1: np.ndarray, r2: np.ndarray, pa: np.ndarray, pb: np.ndarray,
+           crop: tuple[float, ...], vertical: bool, b_right: bool, baseline: float,
+           z_near: float, z_far: float, o: DenseOptions
+           ) -> tuple[np.ndarray, np.ndarray, tuple[int, int], float, float] | str:
+    """The rectified projections of a pair, each view's own principal point along the baseline,
+    so that each rectified image holds what its view sees of ``crop`` (the rows: what both see);
+    the focal length is the grids' unless the disparities of [z_near, z_far] need more than
+    ``max_disparities`` or the images more than ``max_side``² pixels (then smaller: coarser
+    pixels, so a larger ε through Δd/f). Returns P1, P2, the (width, height) of the rectified
+    images, f, and the disparity at infinity (the two principal points' offset, oriented).
+
+    Without this, converging wide-baseline views are rectified off their images (principal
+    points aligned: a 22° pair of 360-px-wide portraits needs disparities of 300–500 px).
+    """
+    ax = 1 if vertical else 0  # the baseline's axis in the rectified image
+    span_px = 16 * (o.max_disparities // 16) - 3  # d_hi − d_lo below rounds out by ≤ 3
+    f = min(ga.k[0, 0], ga.k[1, 1], gb.k[0, 0], gb.k[1, 1],
+            span_px / (baseline * (1 / z_near - 1 / z_far)))
+    boxes = []
+    for g, k, d, r, pose in ((ga, ka, da, r1, pa), (gb, kb, db, r2, pb)):
+        box = _seen_box(g, k, d, r, pose, crop)
+        if box is None:
+            return "region of interest outside a view of the pair"
+        boxes.append(box)
+    (a_lo, a_hi), (b_lo, b_hi) = boxes
+    lo = np.array([a_lo, b_lo])
+    other_lo = max(a_lo[1 - ax], b_lo[1 - ax])
+    other_hi = min(a_hi[1 - ax], b_hi[1 - ax])
+    along = max(a_hi[ax] - a_lo[ax], b_hi[ax] - b_lo[ax])
+    if not other_hi > other_lo:
+        return "views of the pair do not overlap in the region of interest"
+    f = min(f, o.max_side / math.sqrt(along * (other_hi - other_lo)))
+    margin = o.block_size + 2
+    n_along = math.ceil(f * along) + 2 * margin
+    n_other = math.ceil(f * (other_hi - other_lo)) + 2 * margin
+    centres = margin - f * lo[:, ax]
+    ps = []
+    for c in centres:
+        p = np.zeros((3, 4))
+        p[0, 0] = p[1, 1] = f
+        p[2, 2] = 1.0
+        p[ax, 2], p[1 - ax, 2] = c, margin - f * other_lo
+        ps.append(p)
+    ps[1][ax, 3] = -f * baseline if b_right else f * baseline
+    offset = (centres[0] - centres[1]) * (1 if b_right else -1)
+    size = (n_other, n_along) if vertical else (n_along, n_other)
+    return ps[0], ps[1], size, float(f), float(offset)
+
+
+def _seen_box(g: CameraModel, k: np.ndarray, d: np.ndarray, r: np.ndarray, pose: np.ndarray,
+              crop: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The bounding box, in normalised rectified coordinates (x/z, y/z), of the view's image
+    (its border) and of ``crop`` (its corners, when all are in front); None when they miss."""
+    n = 32
+    u = np.linspace(-0.5, g.width - 0.5, n)
+    v = np.linspace(-0.5, g.height - 0.5, n)
+    border = np.concatenate([np.stack([u, np.full(n, v[0])], 1),
+                             np.stack([u, np.full(n, v[-1])], 1),
+                             np.stack([np.full(n, u[0]), v], 1),
+                             np.stack([np.full(n, u[-1]), v], 1)])
+    xy = cv2.undistortPoints(border.reshape(-1, 1, 2), k, d).reshape(-1, 2)
+    rays = np.column_stack([xy, np.ones(len(xy))]) @ r.T
+    inv = np.linalg.inv(pose)
+    corners = np.array([[x, y, z] for x in crop[0::3] for y in crop[1::3] for z in crop[2::3]])
+    local = (r @ (inv[:3, :3] @ corners.T + inv[:3, 3:])).T
+    lo, hi = np.full(2, -np.inf), np.full(2, np.inf)
+    for pts in (rays, local):
+        if np.all(pts[:, 2] > 1e-9):
+            q = pts[:, :2] / pts[:, 2:]
+            lo, hi = np.maximum(lo, q.min(axis=0)), np.minimum(hi, q.max(axis=0))
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        return None
+    return lo, hi
+
+
+def _seen_points(model: SparseModel, a: int, b: int, roi: tuple[float, ...]) -> np.ndarray:
+    """The sparse points inside ``roi`` that view ``a`` or view ``b`` observes (both: too
+    narrow, the shared points of a wide pair can all lie on the background)."""
     owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
-    both = np.intersect1d(owner[model.track_view == a], owner[model.track_view == b])
+    both = np.unique(owner[(model.track_view == a) | (model.track_view == b)])
     x = model.points[both]
     return x[np.all((x >= roi[:3]) & (x <= roi[3:]), axis=1)]
 
@@ -590,9 +687,21 @@ def _lr_check(disp: np.ndarray, other: np.ndarray, tol: float, sign: int) -> np.
         return np.where(inside & (np.abs(back - disp) <= tol), disp, np.nan)
 
 
+def _inside(disp: np.ndarray, margin: int) -> np.ndarray:
+    """``disp`` where every pixel within ``margin`` (a (2·margin + 1)² square) has a
+    disparity that passed the checks too; NaN elsewhere."""
+    if margin <= 0:
+        return disp
+    k = 2 * margin + 1
+    whole = cv2.erode(np.isfinite(disp).astype(np.uint8), np.ones((k, k), np.uint8),
+                      borderValue=0) > 0
+    return np.where(whole, disp, np.nan)
+
+
 def _depth_on_grid(grid: CameraModel, r: np.ndarray, p: np.ndarray, disp: np.ndarray,
-                   vertical: bool, mirror: bool, f: float, baseline: float, pose: np.ndarray,
-                   partner: np.ndarray, o: DenseOptions, e_t: float, e_r: float
+                   vertical: bool, mirror: bool, f: float, baseline: float, offset: float,
+                   pose: np.ndarray, partner: np.ndarray, o: DenseOptions, e_t: float,
+                   e_r: float
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Range along each output grid pixel's ray and its ε (NaN: none) from a rectified
     disparity map (``r``, ``p``: the rectifying rotation and projection)."""
@@ -614,6 +723,7 @@ def _depth_on_grid(grid: CameraModel, r: np.ndarray, p: np.ndarray, disp: np.nda
     blend = ((1 - fy) * ((1 - fx) * q[0] + fx * q[1]) + fy * ((1 - fx) * q[2] + fx * q[3]))
     spread = q.max(axis=0) - q.min(axis=0)  # NaN if any of the four is missing
     err = o.disparity_error_px + spread
+    blend = blend - offset  # the disparity f·B/depth
     good = np.isfinite(blend) & (blend > err)
     idx = np.flatnonzero(ok)[good]
     rng = np.full(len(rays), np.nan)
@@ -647,6 +757,9 @@ def _fuse(ranges: np.ndarray, eps: np.ndarray, min_pairs: int
     t_lo, t_hi = lo[tight, cols], hi[tight, cols]
     agree = measured & (lo <= t_hi) & (hi >= t_lo)
     count = agree.sum(axis=0)
+    # under the assumption every interval holds the truth, so they cannot be disjoint: a pixel
+    # whose pairs contradict each other breaks it in some pair, and which one is unknown
+    count = np.where(count == measured.sum(axis=0), count, 0)
     with np.errstate(invalid="ignore"):
         h_lo = np.where(agree, lo, np.inf).min(axis=0)
         h_hi = np.where(agree, hi, -np.inf).max(axis=0)
