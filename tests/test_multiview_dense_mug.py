@@ -88,7 +88,7 @@ def test_dense_depth_is_on_by_default_and_within_its_eps(run):
 def test_unknown_fraction_below_two_thirds_and_the_bounds_contain_the_truth(run):
     _, truth, _, bounds, _ = run
     z_cut = bounds.stats["z_cut_m"]
-    # measured on the sample: 0.58 (sparse points alone: 0.83); the target is 0.5
+    # measured on the sample: 0.551 (sparse points alone: 0.83); the target is 0.5
     assert bounds.stats["unknown_fraction"] <= 0.65
     samples, inside = soundness_samples(truth, bounds.roi, 0.002, seed=5)
     cells, in_grid = voxel_of(bounds.outer.grid, samples)

@@ -13,7 +13,9 @@ import pytest
 from convert_fox import convert
 from ingest_helpers import REALDATA
 
+from scan2cage.multiview.dense import DenseOptions
 from scan2cage.multiview.pipeline import MultiviewOptions, carve, multiview_rays
+from scan2cage.multiview.rays import virtual_pinhole
 from scan2cage.multiview.selection import ViewSelection
 from scan2cage.multiview.sfm import SfmOptions
 from scan2cage.multiview.uncertainty import PointErrorModel
@@ -60,3 +62,38 @@ def test_fox_points_lie_in_the_outer_bound_and_the_picture_is_written(fox, tmp_p
     assert 0.0 <= bounds.stats["unknown_fraction"]
     plot_bounds(bounds, tmp_path / "fox_bounds.png")
     assert (tmp_path / "fox_bounds.png").stat().st_size > 10_000
+
+
+def test_fox_dense_depth_agrees_with_the_sparse_points(fox):
+    """The photos are 360×640 portraits with wide, converging baselines (disparities of
+    300–1000 px with aligned principal points: 0.05 % coverage); each rectified image now
+    holds its view of the region. No truth here: every dense pixel a usable sparse point of
+    its view projects into must agree with it (|Δr| ≤ both ε; measured: 147 of 147). Issue
+    15's target, 30 % of the fox's pixels in every view, is not met (measured: 20,474
+    pixels kept in 10 of the 12 views, ≤ 5 % of the fox's pixels in each)."""
+    dense = fox.dense
+    assert dense is not None and dense.report["pixels_kept"] > 10_000
+    assert len(dense.bundles) >= 8
+    model, points = fox.model, fox.points
+    owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
+    sources = [v.source for v in model.views]
+    checked = 0
+    for bundle in dense.bundles:
+        v = sources.index(bundle.source)
+        ids = np.unique(owner[model.track_view == v])
+        ids = ids[points.usable[ids]]
+        grid = virtual_pinhole(model.views[v].camera, DenseOptions().grid_side)
+        assert bundle.image_shape == (grid.height, grid.width)
+        inv = np.linalg.inv(model.poses[v])
+        local = points.points[ids] @ inv[:3, :3].T + inv[:3, 3]
+        col = np.round(grid.k[0, 0] * local[:, 0] / local[:, 2] + grid.k[0, 2]).astype(int)
+        row = np.round(grid.k[1, 1] * local[:, 1] / local[:, 2] + grid.k[1, 2]).astype(int)
+        inside = (local[:, 2] > 0) & (col >= 0) & (col < grid.width) & (row >= 0) & (
+            row < grid.height)
+        pix = np.where(inside, row * grid.width + col, 0)
+        r, e = bundle.ranges[pix], bundle.range_noise[pix]
+        ok = inside & np.isfinite(r)
+        gap = np.abs(r[ok] - np.linalg.norm(local[ok], axis=1))
+        assert np.all(gap <= e[ok] + points.eps[ids][ok]), bundle.source
+        checked += int(ok.sum())
+    assert checked >= 20
