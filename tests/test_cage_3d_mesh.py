@@ -44,7 +44,8 @@ def test_a_bar_mesh_between_large_heads_cages_as_its_cross_section(tmp_path, sid
     planar = cage(family_from_polygons(polygon.buffer(-shrink, join_style="mitre")), 3)
     dstar = planar.caging_sets[0].max_dispersion
 
-    # a ceiling above every d* changes none of them (docs/design.md, 'Bounds prune') and halves the time
+    # a ceiling above every d* changes none of them (docs/design.md, 'Bounds prune') and
+    # halves the time
     result = cage(family, 3, ceiling=1.5 * dstar)
     sets = result.caging_sets
     assert len(sets) == count and not any(s.at_least for s in sets)
