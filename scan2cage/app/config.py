@@ -37,12 +37,20 @@ from scan2cage.perception.assumptions import SensorAssumptions
 __all__ = [
     "ASSUMPTION_NAMES",
     "RUN_DEFAULTS",
+    "SLICE_THICKNESS",
     "LogFacts",
     "RunConfig",
     "load_config_file",
     "resolve_config",
     "settings_from",
 ]
+
+#: The slab's default thickness in metres for caging a slice of 3D bounds: the height of a
+#: finger pad. A slab of positive thickness lets the observed surface bar the cylinder
+#: fingers (an element within w of the object counts only where its points stay w inside
+#: the slab: 2w < thickness, scan2cage.perception.slicing); a plane (thickness 0) has no
+#: barriers, only P⁻.
+SLICE_THICKNESS = 0.02
 
 #: Run parameters and their defaults (None: taken from the log or derived, see resolve_config).
 RUN_DEFAULTS: dict[str, Any] = {
@@ -53,8 +61,8 @@ RUN_DEFAULTS: dict[str, Any] = {
     "margin": BOX_MARGIN,
     "rel_tol": SolverOptions.rel_tol,
     "space": "auto",  # 3D logs: "auto" (3D, else the planar slice), "3d", "plane"
-    "slice_height": None,  # metres; None: middle of the object's height range
-    "slice_thickness": 0.0,  # metres; fingers move in the slab of this thickness
+    "slice_height": None,  # metres; None: halfway between the z-cut and P⁺'s top
+    "slice_thickness": SLICE_THICKNESS,  # metres; fingers move in the slab of this thickness
     "simplify_tolerance": None,  # metres; None: one grid cell, at most finger_radius / 10
     "roi": None,
     "fixed_frame": None,

@@ -61,8 +61,8 @@ from scan2cage.perception.bounds import Bounds
 from scan2cage.perception.grid import Grid, GridSet, unknown_fraction, well_composed
 from scan2cage.perception.surface import SurfaceElements
 
-__all__ = ["STEER_VOXELS", "cspace_pieces", "dilate_volume_bounds", "point_triangle_distance",
-           "volume_cspace_family"]
+__all__ = ["STEER_VOXELS", "clip_halfspace", "cspace_pieces", "dilate_volume_bounds",
+           "point_triangle_distance", "volume_cspace_family"]
 
 # per-element outcome codes of _mark_elements
 _USED, _WIDE, _SMALL, _OUTSIDE, _CONTRADICTED = 0, 1, 2, 3, 4
@@ -130,7 +130,7 @@ def _dist_many(pts, a, b, c):
 
 
 @numba.njit(cache=True)
-def _clip(poly, m, axis, bound, keep_above, out):
+def clip_halfspace(poly, m, axis, bound, keep_above, out):
     """Sutherland–Hodgman: the part of the convex polygon poly[:m] with x_axis ≥ (or ≤) bound."""
     k = 0
     for i in range(m):
@@ -196,12 +196,12 @@ def _mark_elements(mask, allowed, g0, v, tri, tol, radius, lo, hi):
             point = point and tri[e, 0, q] == tri[e, 1, q] == tri[e, 2, q]
         m = 1 if point else 3
         for axis in range(3):
-            m = _clip(poly, m, axis, lo[axis] + w, True, tmp)
+            m = clip_halfspace(poly, m, axis, lo[axis] + w, True, tmp)
             for q in range(m):
                 poly[q] = tmp[q]
             if m == 0:
                 break
-            m = _clip(poly, m, axis, hi[axis] - w, False, tmp)
+            m = clip_halfspace(poly, m, axis, hi[axis] - w, False, tmp)
             for q in range(m):
                 poly[q] = tmp[q]
             if m == 0:

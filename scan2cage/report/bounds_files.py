@@ -38,11 +38,18 @@ def _geojson(geom: Any, bound: str) -> dict[str, Any]:
 
 
 def surface_geojson(surface: Any) -> dict[str, Any]:
-    """The observed surface elements as GeoJSON LineStrings, each with its ``tolerance`` (m)."""
+    """The observed surface elements as GeoJSON LineStrings, each with its ``tolerance`` (m).
+
+    A slice's triangles (k, 3, 2) are written as closed rings a, b, c, a: read back
+    (``api.read_surface``) they give their edges, a part of each barrier (sound).
+    """
+    verts = np.asarray(surface.vertices)
+    if verts.ndim == 3 and verts.shape[1] == 3:
+        verts = np.concatenate([verts, verts[:, :1]], axis=1)
     return {"type": "FeatureCollection", "features": [
         {"type": "Feature", "properties": {"tolerance": float(w), "units": "m"},
          "geometry": {"type": "LineString", "coordinates": seg.tolist()}}
-        for seg, w in zip(surface.vertices, surface.tolerance, strict=True)]}
+        for seg, w in zip(verts, surface.tolerance, strict=True)]}
 
 
 def write_ply(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> None:
