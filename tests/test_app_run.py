@@ -279,7 +279,7 @@ def test_a_3d_log_caged_in_3d_is_audited_against_its_true_solid(tmp_path):
     are audited against the attached true mesh, in m³."""
     out = tmp_path / "torus"
     assert main(["run", str(SAMPLE / "torus_lidar3d_ring4_table.mcap"), "-o", str(out),
-                 "--finger-radius", "0"]) == 0
+                 "--finger-radius", "0", "--space", "3d"]) == 0  # auto: the slice (0 sets)
     doc = json.loads((out / "result.json").read_text())
     assert doc["caging_space"]["path"] == "3d"
     audit = doc["audit"]

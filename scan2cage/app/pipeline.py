@@ -96,7 +96,8 @@ def _bounds_stage(log_path: Path, cfg: RunConfig, facts: LogFacts, run: RunConte
 
 def _pipeline(log_path: Path, run: RunContext, settings: dict[str, Any]) -> None:
     """Probe, bounds, then the stages of one caging space: 3D (unless asked for the plane),
-    falling back to a slice when the 3D family or its caging fails; a 2D log's plane."""
+    falling back to a slice when the 3D family or its caging fails, or (space ``auto``)
+    when 3D finds no caging set for the family; a 2D log's plane."""
     facts, attachments = run.stage("ingest", lambda: probe_log(log_path, settings))
     cfg = resolve_config(settings, facts)
     run.record(log_record=LogRecord(facts.dimension, facts.kind, facts.generation is not None,
@@ -104,8 +105,10 @@ def _pipeline(log_path: Path, run: RunContext, settings: dict[str, Any]) -> None
     if facts.dimension == 2 and cfg.z_cut is not None:
         run.warn("bounds", f"z_cut = {cfg.z_cut} ignored: the log is 2D")
     bounds = _bounds_stage(log_path, cfg, facts, run)
+    attempt: dict[str, Any] | None = None
     if bounds.dimension == 3 and cfg.space != "plane":
-        stages = space_stages(SpatialSpace(bounds, cfg, facts, attachments, run))
+        spatial = SpatialSpace(bounds, cfg, facts, attachments, run)
+        stages = space_stages(spatial)
         mark = run.mark()
         try:
             run_stages(run, tuple(s for s in stages if s[0] in _SPATIAL_ATTEMPT), "3d")
@@ -116,12 +119,38 @@ def _pipeline(log_path: Path, run: RunContext, settings: dict[str, Any]) -> None
             shutil.rmtree(run.tmp / "cspace", ignore_errors=True)
             run.warn("cage", f"3D caging did not run ({type(exc).__name__}: {exc}); caged in "
                              f"the plane at a height instead")
+            attempt = {"outcome": f"did not run ({type(exc).__name__}: {exc})"}
         else:
-            run_stages(run, tuple(s for s in stages if s[0] not in _SPATIAL_ATTEMPT), "3d")
-            return
+            if cfg.space == "3d" or spatial.family_map.caging_sets:
+                run_stages(run, tuple(s for s in stages if s[0] not in _SPATIAL_ATTEMPT), "3d")
+                return
+            attempt = _no_3d_cage(spatial, run, mark)
     space = PlanarSpace("slice" if bounds.dimension == 3 else "plane", bounds, cfg, facts,
-                        attachments, run)
+                        attachments, run, attempt_3d=attempt)
     run_stages(run, space_stages(space), space.path)
+
+
+def _no_3d_cage(spatial: SpatialSpace, run: RunContext,
+                mark: tuple[RunResult, frozenset[str]]) -> dict[str, Any]:
+    """3D caging found no caging set for the family: forget its result (its 3D files too),
+    say so, and return what it found for the slice's record."""
+    before = set(mark[1])
+    spent = sum(t for name, t in run.timings.items() if name not in before)
+    family = spatial.family
+    attempt = {"outcome": "no caging set for the family", "caging_sets": 0,
+               "cells": spatial.family_map.stats.get("cells"),
+               "inner_pieces": len(family.inner), "outer_pieces": len(family.outer),
+               "time_s": spent}
+    run.give_up(mark, "_3d_attempt")
+    shutil.rmtree(run.tmp / "cspace", ignore_errors=True)
+    (run.tmp / "cagemap.npz").unlink(missing_ok=True)
+    run.warn("cage", f"3D caging found no formation of {spatial.cfg.fingers} fingers that cages "
+                     f"every shape of the family ({attempt['cells']} cells, "
+                     f"{attempt['inner_pieces']} inner / {attempt['outer_pieces']} outer pieces, "
+                     f"{spent:.0f} s); the answer below is the slice's, and it holds for planar "
+                     "motion only: the object staying on the table, the fingers vertical "
+                     "cylinders through the slab")
+    return attempt
 
 
 def _progress_mode(progress: bool | str) -> str:

@@ -78,6 +78,7 @@ class CagingSpaceRecord:
     z_m: float | None = None
     z_source: str | None = None
     thickness_m: float | None = None
+    attempt_3d: dict[str, Any] | None = None  # a slice: what 3D caging found first, if tried
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"path": self.path, "dimension": self.dimension}
@@ -85,6 +86,8 @@ class CagingSpaceRecord:
             out.update(z_m=self.z_m, z_source=self.z_source)
         if self.path == "slice":
             out["thickness_m"] = self.thickness_m
+            if self.attempt_3d is not None:
+                out["attempt_3d"] = self.attempt_3d
         return out
 
 

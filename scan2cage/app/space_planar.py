@@ -69,9 +69,12 @@ def _geojson_writer(geom: BaseGeometry, name: str) -> dict[str, Any]:
 
 
 def _truth_polygon(attachments: dict[str, bytes], z: float | None,
-                   roi: tuple[float, ...]) -> BaseGeometry | None:
-    """The true shape in the plane: the 2D ground truth, or the section at z of the 3D
-    one's bodies that meet the (3D) ``roi`` (``truth_in_roi``)."""
+                   roi: tuple[float, ...], slab: tuple[float, float] | None = None
+                   ) -> BaseGeometry | None:
+    """The true shape in the plane: the 2D ground truth, or for a slice the 3D one's bodies
+    that meet the (3D) ``roi`` (``truth_in_roi``) in the ``slab`` (lo, hi) projected
+    (:func:`~scan2cage.perception.slicing.slab_projection`; exact), or their section at z
+    when the slab has no thickness."""
     if z is None and "ground_truth.geojson" in attachments:
         obj = json.loads(attachments["ground_truth.geojson"])
         geom = obj.get("geometry", obj) if obj.get("type") == "Feature" else obj
@@ -79,27 +82,40 @@ def _truth_polygon(attachments: dict[str, bytes], z: float | None,
     if z is not None and "ground_truth.ply" in attachments:
         import trimesh
 
+        from scan2cage.perception.slicing import mesh_section, slab_projection
+
         mesh = truth_in_roi(trimesh.load(io.BytesIO(attachments["ground_truth.ply"]),
                                          file_type="ply"), roi)
-        section = mesh.section(plane_origin=[0.0, 0.0, z], plane_normal=[0.0, 0.0, 1.0])
-        if section is None:
-            return None
-        to_plane = np.eye(4)
-        to_plane[2, 3] = -z
-        planar, _ = section.to_2D(to_2D=to_plane)
-        parts = [p for p in planar.polygons_full if p.area > 0]
-        return check_polygonal(parts, f"ground_truth.ply section at z = {z:.4g} m") \
-            if parts else None
+        lo, hi = slab if slab is not None else (z, z)
+        shape = slab_projection(mesh, lo, hi) if hi > lo else mesh_section(mesh, z)
+        where = f"slab z ∈ [{lo:.4g}, {hi:.4g}] m" if hi > lo else f"section at z = {z:.4g} m"
+        parts = [p for p in shapely.get_parts(shape) if isinstance(p, Polygon) and p.area > 0]
+        return check_polygonal(parts, f"ground_truth.ply {where}") if parts else None
     return None
 
 
 def _slice_height(bounds: Bounds, cfg: RunConfig) -> tuple[float, str]:
+    """The slice height asked for, or halfway up the object: between the z-cut (else P⁺'s
+    lowest layer) and P⁺'s highest layer, the slab kept above the floor and inside the ROI.
+    (Halfway to the ROI's top missed short objects: the ROI reaches well above them.)"""
     if cfg.slice_height is not None:
         return float(cfg.slice_height), cfg.sources["slice_height"]
     zmin, zmax = bounds.roi[2], bounds.roi[5]
-    if cfg.z_cut is not None and zmin < cfg.z_cut < zmax:
-        return (cfg.z_cut + zmax) / 2, "derived (halfway between the z-cut and the ROI top)"
-    return (zmin + zmax) / 2, "derived (middle of the ROI's height)"
+    half = cfg.slice_thickness / 2
+    grid = bounds.outer.grid
+    layers = np.flatnonzero(np.asarray(bounds.outer.mask).any(axis=(0, 1)))
+    cut = cfg.z_cut is not None and zmin < cfg.z_cut < zmax
+    floor = cfg.z_cut if cut else zmin
+    if len(layers):
+        top = min(zmax, grid.origin[2] + grid.cell * (layers[-1] + 1))
+        low = floor if cut else max(zmin, grid.origin[2] + grid.cell * layers[0])
+        what = ("halfway between the z-cut and the top of P⁺" if cut else
+                "halfway up P⁺'s height range")
+    else:
+        top, low, what = zmax, floor, "middle of the ROI's height above the floor"
+    z = (low + top) / 2
+    z = min(max(z, floor + half), zmax - half)
+    return z, f"derived ({what}, the slab inside the ROI above the floor)"
 
 
 def _plot_sets(path, inner, outer, cm: CageMap | None, title: str, box,
@@ -162,9 +178,11 @@ class PlanarSpace:
     """The ``plane`` (a 2D log's bounds) or a ``slice`` of 3D bounds, stage by stage."""
 
     def __init__(self, path: str, bounds: Bounds, cfg: RunConfig, facts: LogFacts,
-                 attachments: dict[str, bytes], run: RunContext) -> None:
+                 attachments: dict[str, bytes], run: RunContext, *,
+                 attempt_3d: dict[str, Any] | None = None) -> None:
         self.path, self.bounds, self.cfg, self.facts = path, bounds, cfg, facts
         self.attachments, self.run = attachments, run
+        self.attempt_3d = attempt_3d  # what 3D caging found before the slice (None: not tried)
         self.r = cfg.finger_radius
         self.planar = bounds  # the 2D bounds caged (the slab's, for a slice)
         self.z: float | None = None  # the slice height (None: the plane of a 2D log)
@@ -194,7 +212,8 @@ class PlanarSpace:
         self.planar = slice_bounds(self.bounds, self.z, self.cfg.slice_thickness)
         write_bounds(self.planar, self.run.tmp / "slice")
         self.run.record(caging_space=CagingSpaceRecord("slice", 2, self.z, z_source,
-                                                       self.cfg.slice_thickness))
+                                                       self.cfg.slice_thickness,
+                                                       self.attempt_3d))
 
     def cspace(self) -> None:
         """Exact grid polygons; C⁻ ⊆ P ⊕ B(r) ⊆ C⁺ for the finger radius (P at r = 0)."""
@@ -211,8 +230,10 @@ class PlanarSpace:
         from scan2cage.perception.cspace_planar import planar_cspace
 
         if self.planar.surface is None:
-            run.warn("cspace", "no surface barriers in this caging space (slice of 3D bounds): "
-                               "C⁻ is P⁻ dilated by the finger radius alone")
+            why = (self.planar.stats.get("surface_barriers") or {}).get(
+                "none", "the bounds kept no surface")
+            run.warn("cspace", f"no surface barriers in this caging space ({why}): C⁻ is P⁻ "
+                               "dilated by the finger radius alone")
         cs = planar_cspace(*self.raw, r, self.planar.surface)
         run.record(cspace=cs.stats)
         if cs.stats.get("inner_area_cut_to_outer_m2", 0.0) > _CUT_AREA_NOISE * cs.outer.area:
@@ -282,9 +303,16 @@ class PlanarSpace:
 
     def audit(self) -> None:
         """Audit the claims and every bound pair against the truth; the truth's caging sets."""
+        slab = None
+        if self.z is not None:
+            from scan2cage.perception.slicing import slab_region
+
+            half = self.cfg.slice_thickness / 2
+            low, high = slab_region(self.bounds, self.z - half, self.z + half)
+            slab = (float(low[2]), float(high[2]))
         truth = self.truth = check_truth(
-            lambda: _truth_polygon(self.attachments, self.z, self.bounds.roi),
-                                         self.facts, self.cfg, self.run)
+            lambda: _truth_polygon(self.attachments, self.z, self.bounds.roi, slab),
+            self.facts, self.cfg, self.run)
         if truth is None:
             return
         declared = (self.facts.generation or {}).get("assumptions") or {}
