@@ -167,3 +167,29 @@ def test_the_default_slice_height_is_halfway_up_the_object_not_the_roi():
     assert z == pytest.approx(0.04) and "top of P⁺" in source
     z, _ = _slice_height(_column_bounds(2), cfg)  # P⁺'s top at 3 cm: slab [2, 4] cm
     assert z == pytest.approx(0.02 + SLICE_THICKNESS / 2)
+
+
+def test_rasterised_triangle_barriers_lie_within_reach_and_cover_the_triangles(monkeypatch):
+    """Beyond MAX_EXACT_ELEMENTS the triangles are rasterised: every point of the raster
+    barrier is within r − w of its triangles (exact distance, 0 inside), and the raster
+    covers the triangles' insides away from their edges (the interior is not lost)."""
+    from scan2cage.perception import cspace_planar
+
+    rng = np.random.default_rng(9)
+    centres = rng.uniform(0, 0.3, (40, 2))
+    tri = centres[:, None, :] + rng.uniform(-0.03, 0.03, (40, 3, 2))
+    tol = rng.uniform(0.0, 0.006, 40)
+    el = SurfaceElements(tri, tol)
+    monkeypatch.setattr(cspace_planar, "MAX_EXACT_ELEMENTS", 0)
+    walls, stats = cspace_planar.barrier_polygons(el, R, (-0.05, -0.05, 0.35, 0.35))
+    assert stats["method"] == "raster"
+    polys = shapely.polygons(tri)
+    pts = rng.uniform(-0.05, 0.35, (100_000, 2))
+    inside = shapely.contains_xy(walls, pts[:, 0], pts[:, 1])
+    gaps = np.stack([shapely.distance(shapely.points(pts[inside]), p) - (R - w)
+                     for p, w in zip(polys, tol, strict=True)])
+    assert (gaps.min(axis=0) <= 1e-12).all()
+    deep = np.zeros(len(pts), bool)
+    for p in polys:
+        deep |= shapely.contains_xy(p.buffer(-0.002), pts[:, 0], pts[:, 1])
+    assert inside[deep].all()
