@@ -40,6 +40,7 @@ __all__ = [
     "ASSUMPTION_NAMES",
     "RUN_DEFAULTS",
     "RUN_PARAMETERS",
+    "SLICE_THICKNESS",
     "LogFacts",
     "RunConfig",
     "RunParameter",
@@ -48,6 +49,13 @@ __all__ = [
     "resolve_config",
     "settings_from",
 ]
+
+#: The slab's default thickness in metres for caging a slice of 3D bounds: the height of a
+#: finger pad. A slab of positive thickness lets the observed surface bar the cylinder
+#: fingers (an element within w of the object counts only where its points stay w inside
+#: the slab: 2w < thickness, scan2cage.perception.slicing); a plane (thickness 0) has no
+#: barriers, only P⁻.
+SLICE_THICKNESS = 0.02
 
 def read_int(text: str) -> int:
     """A flag's whole number (ValueError saying what was expected)."""
@@ -154,11 +162,13 @@ RUN_PARAMETERS: tuple[RunParameter, ...] = (
     RunParameter("space", "auto", str, "3D logs: cage in 3D ('3d'), in the plane at "
                  "--slice-height ('plane'), or 3D falling back to the plane ('auto'); the "
                  "result says which ran", choices=("auto", "3d", "plane")),
-    RunParameter("slice_height", None, read_float, "height (m, fixed frame) of the plane 3D "
-                 "logs are caged in", metavar="Z", default_help="halfway between the z-cut and "
-                 "the ROI top, else the ROI's middle"),
-    RunParameter("slice_thickness", 0.0, read_float, "fingers move in a slab this thick (m) "
-                 "around the slice; 0: the plane", metavar="H"),
+    RunParameter("slice_height", None, read_float, "height (m, fixed frame) of the slab 3D "
+                 "logs are caged in", metavar="Z", default_help="halfway between the z-cut "
+                 "(else P⁺'s bottom) and P⁺'s top"),
+    RunParameter("slice_thickness", SLICE_THICKNESS, read_float, "fingers are vertical "
+                 "cylinders through a slab this thick (m) around the slice height; the observed "
+                 "surface bars them only where it stays inside the slab by its tolerance; 0: "
+                 "the plane, no surface barriers", metavar="H"),
     RunParameter("simplify_tolerance", None, read_float, "2D bounds are simplified by TAU "
                  "metres, P⁻ only shrinking, P⁺ only growing; 0: off", metavar="TAU",
                  default_help=f"one grid cell, at most a tenth of the finger radius, widened "
