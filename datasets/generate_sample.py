@@ -140,13 +140,14 @@ def _samples() -> list[Sample]:
                lambda path: write_depth_log(
                    path, _object3d("mug"), ring_poses(mug_centre(), 0.5, 6, 35.0), stand=STAND,
                    encoding="16UC1", noise=NOISE_3D, seed=7, views="ring(6, r=0.5 m, 35°)")),
-        Sample("dumbbell_depth32_ring4.mcap",
-               "3D dumbbell without table, 320×240 32FC1 depth from 4 poses (ring 0.45 m, 25° up)",
+        Sample("dumbbell_depth32_ring8_table.mcap",
+               "3D dumbbell lying on a table, 320×240 32FC1 depth from 8 poses (ring 0.45 m, "
+               "35° up): no 3D cage, caged in the slab through its neck (the table seen beside "
+               "the neck carves it)",
                lambda path: write_depth_log(
-                   path, _object3d("dumbbell"), ring_poses(_centre3d("dumbbell"), 0.45, 4, 25.0),
-                   stand=Tabletop(STAND.x, STAND.y, STAND.z, STAND.yaw, table=False),
-                   camera=SMALL_CAMERA, encoding="32FC1", noise=NOISE_3D, seed=8,
-                   views="ring(4, r=0.45 m, 25°)")),
+                   path, _object3d("dumbbell"), ring_poses(_centre3d("dumbbell"), 0.45, 8, 35.0),
+                   stand=STAND, camera=SMALL_CAMERA, encoding="32FC1", noise=NOISE_3D, seed=8,
+                   views="ring(8, r=0.45 m, 35°)")),
         Sample("torus_lidar3d_ring4_table.mcap",
                "3D torus on a table, organised PointCloud2 (120×240) from 4 poses (0.6 m, 40° up)",
                lambda path: write_lidar3d_log(
