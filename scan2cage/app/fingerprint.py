@@ -30,11 +30,17 @@ def scan2cage_version() -> str:
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
-    """SHA-256 of a file's bytes, read in 1 MiB chunks."""
+    """SHA-256 of a file's bytes, read in 1 MiB chunks; of a folder (a rosbag2 bag), of
+    every file's relative path and bytes in path order."""
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(_CHUNK):
-            h.update(chunk)
+    root = Path(path)
+    files = sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
+    for file in files:
+        if file != root:
+            h.update(str(file.relative_to(root)).encode() + b"\0")
+        with open(file, "rb") as fh:
+            while chunk := fh.read(_CHUNK):
+                h.update(chunk)
     return h.hexdigest()
 
 
@@ -44,12 +50,18 @@ def fingerprint(log_path: str | os.PathLike[str], settings: dict[str, Any],
 
     Values only: a setting moved from a flag to the config file is the same setting.
     ``input_sha256``: the log's hash when the caller has taken it (a batch's objects of
-    one log share it).
+    one log share it). A log whose bytes cannot be read gets ``input_sha256`` None, so its
+    result is never up to date; opening it then fails with the reason (a failure result).
     """
     values = {k: (v["value"] if k != "assumptions" else {a: r["value"] for a, r in v.items()})
               for k, v in settings.items()}
     params = json.dumps(values, sort_keys=True, default=str)
-    fp = {"input_sha256": input_sha256 or file_sha256(log_path),
+    if input_sha256 is None:
+        try:
+            input_sha256 = file_sha256(log_path)
+        except OSError:  # missing or unreadable
+            input_sha256 = None
+    fp = {"input_sha256": input_sha256,
           "settings_sha256": hashlib.sha256(params.encode()).hexdigest(),
           "scan2cage_version": scan2cage_version()}
     fp["digest"] = hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()

@@ -148,3 +148,33 @@ def test_bounds_that_do_not_nest_name_both_files(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(
         f"scan2cage cage: error: {inner} and {outer}: P⁻ is not inside P⁺"), err
+
+
+def test_a_missing_log_is_named_not_the_output(tmp_path, capsys):
+    """`run` on a log that is not there said "OUT: cannot write it (No such file or
+    directory)", blaming the output folder: the fingerprint's read of the log raised OSError
+    where the output's errors are caught."""
+    missing = tmp_path / "no_such_log.mcap"
+    assert main(["run", str(missing), "-o", str(tmp_path / "out"), "--progress", "none"]) == 2
+    err = capsys.readouterr().err
+    assert f"{missing}: cannot open the log" in err and "cannot write" not in err
+    doc = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert doc["status"] == "failed" and doc["fingerprint"]["input_sha256"] is None
+
+
+def test_a_rosbag2_folder_is_fingerprinted_by_its_files(tmp_path):
+    """A bag given as its folder was hashed with open(folder) (IsADirectoryError): its
+    fingerprint is now its files' names and bytes, so editing any file changes it."""
+    from scan2cage.app.fingerprint import file_sha256, fingerprint
+
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    (bag / "bag_0.db3").write_bytes(b"\0" * 10)
+    first = fingerprint(bag, {})
+    assert first["input_sha256"] == file_sha256(bag) and first["input_sha256"] is not None
+    (bag / "bag_0.db3").write_bytes(b"\0" * 9 + b"\1")
+    assert fingerprint(bag, {})["input_sha256"] != first["input_sha256"]
+    single = tmp_path / "log.mcap"
+    single.write_bytes(b"abc")  # a file's hash is its bytes' SHA-256, as before
+    assert file_sha256(single) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
