@@ -128,21 +128,39 @@ def test_views_without_baseline_are_counted_skips(runs):
         "no partner view with enough overlap and baseline": len(model.views)}
 
 
-def test_fuse_keeps_the_hull_of_agreeing_intervals_and_drops_contradictions():
-    ranges = np.array([[1.00, 1.00, 1.00, np.nan, 1.01],
-                       [1.01, 1.50, np.nan, 1.0, 1.01],
-                       [1.03, 1.60, np.nan, np.nan, 1.02]])
-    eps = np.array([[0.01, 0.01, 0.01, np.nan, 0.01],
-                    [0.02, 0.02, np.nan, 0.01, 0.02],
-                    [0.005, 0.02, np.nan, np.nan, 0.005]])
+def test_fuse_keeps_what_holds_with_at_most_one_pair_wrong_and_drops_contradictions():
+    ranges = np.array([[1.01, 1.00, 1.00, np.nan, 1.00],
+                       [1.02, 1.02, 1.50, 1.0, np.nan],
+                       [1.015, np.nan, 1.01, np.nan, np.nan]])
+    eps = np.array([[0.02, 0.01, 0.01, np.nan, 0.01],
+                    [0.02, 0.02, 0.02, 0.01, np.nan],
+                    [0.005, np.nan, 0.02, np.nan, np.nan]])
     r, e, dropped = _fuse(ranges, eps, 2)
-    # pixel 4: tightest [1.015, 1.025]; [1.00, 1.02] and [0.99, 1.03] both overlap it: the hull
-    assert r[4] == pytest.approx((0.99 + 1.03) / 2) and e[4] == pytest.approx(0.02)
-    # pixel 0: tightest [1.025, 1.035]; pair 1 [0.99, 1.03] overlaps it, but pair 0 [0.99, 1.01]
-    # does not: under the 1 px assumption every interval holds the truth, so some pair broke
-    # it (on the sample mug the tightest one, once: its hull with pair 1 missed the surface)
-    # pixel 1: tightest pair 0 [0.99, 1.01], nothing overlaps; pixels 2, 3: one pair only
-    assert np.isnan(r[:4]).all() and np.isnan(e[:4]).all() and dropped == 4
+    # pixel 0: [0.99, 1.03], [1.00, 1.04], [1.01, 1.02]; without pair 2: [1.00, 1.03], without
+    # 0 or 1: [1.01, 1.02]; the union [1.00, 1.03]. Pixel 1, two pairs: their hull [0.99, 1.04]
+    assert r[0] == pytest.approx(1.015) and e[0] == pytest.approx(0.015)
+    assert r[1] == pytest.approx(1.015) and e[1] == pytest.approx(0.025)
+    # pixel 2: [1.48, 1.52] meets neither other interval: no common point, dropped (the
+    # assumption broke twice, or which pair is wrong is unknown); pixels 3, 4: one pair only
+    assert np.isnan(r[2:]).all() and np.isnan(e[2:]).all() and dropped == 3
+
+
+def test_fuse_is_the_union_over_the_dropped_pair_of_the_others_intersection():
+    rng = np.random.default_rng(3)
+    k, n = 4, 2000
+    ranges = 1 + rng.normal(0, 0.01, (k, n))
+    eps = rng.uniform(0.005, 0.03, (k, n))
+    ranges[rng.random((k, n)) < 0.3] = np.nan
+    r, e, _ = _fuse(ranges, eps, 2)
+    for p in range(n):
+        ok = np.flatnonzero(np.isfinite(ranges[:, p]))
+        lo, hi = ranges[ok, p] - eps[ok, p], ranges[ok, p] + eps[ok, p]
+        if len(ok) < 2 or lo.max() > hi.min():
+            assert np.isnan(r[p])
+            continue
+        parts = [(np.delete(lo, j).max(), np.delete(hi, j).min()) for j in range(len(ok))]
+        assert r[p] - e[p] == pytest.approx(min(a for a, _ in parts))
+        assert r[p] + e[p] == pytest.approx(max(b for _, b in parts))
 
 
 def test_a_rectified_pixel_is_kept_only_with_all_of_its_neighbourhood():

@@ -4,8 +4,8 @@ The bundled sample (texture seed 11, exact poses) is run as ``run`` does (the lo
 declared assumptions, the support plane as the height cut) with the default options, in
 which dense depth is on, and checked against the true mesh and table: P⁻ ⊆ truth ⊆ P⁺,
 and for 10 mm ball fingers C⁻ ⊆ truth ⊕ B(r) ⊆ C⁺; C⁻ is not empty (the sparse points
-alone give less than half of it) and the unknown fraction is at most 0.65 (issue 15's
-target, 0.5, is not met yet). The same pictures with TF poses off by up to 1 mm / 0.1°
+alone give less than half of it) and the unknown fraction is at most 0.5 (issue 15's
+target; measured 0.412). The same pictures with TF poses off by up to 1 mm / 0.1°
 are refused with a clear message: every ε then exceeds the carving cap.
 """
 
@@ -85,11 +85,12 @@ def test_dense_depth_is_on_by_default_and_within_its_eps(run):
     assert np.all(truth.distance(points) <= eps + truth.tolerance)
 
 
-def test_unknown_fraction_below_two_thirds_and_the_bounds_contain_the_truth(run):
+def test_unknown_fraction_at_most_half_and_the_bounds_contain_the_truth(run):
     _, truth, _, bounds, _ = run
     z_cut = bounds.stats["z_cut_m"]
-    # measured on the sample: 0.551 (sparse points alone: 0.83); the issue's target is 0.5
-    assert bounds.stats["unknown_fraction"] <= 0.65
+    # measured on the sample: 0.412 (sparse points alone: 0.83; before the midpoint disparity,
+    # the at-most-one-pair-wrong fusion and 8 partners per view: 0.551)
+    assert bounds.stats["unknown_fraction"] <= 0.5
     samples, inside = soundness_samples(truth, bounds.roi, 0.002, seed=5)
     cells, in_grid = voxel_of(bounds.outer.grid, samples)
     assert in_grid.all()

@@ -24,21 +24,23 @@ Steps, for the views registered in a :class:`~scan2cage.multiview.sfm.SparseMode
    passed these checks too.
 4. *Depth on the view's own grid*: each pixel of the view's virtual pinhole
    grid (:func:`~scan2cage.multiview.rays.virtual_pinhole`) maps into the
-   rectified image by a homography; its disparity is the bilinear blend of
-   the four rectified pixels around it, all four kept. The point X̂ lies
-   exactly on the grid pixel's ray (no snapping, no lateral error).
+   rectified image by a homography; the four rectified pixels around it must
+   all be kept, and its disparity is the midpoint of their lowest and highest.
+   The point X̂ lies exactly on the grid pixel's ray (no snapping, no lateral error).
 5. *ε per pixel*, exactly as for a sparse point
    (:func:`~scan2cage.multiview.uncertainty.pair_bounds`): the stated
-   assumption is that the true match lies within Δd = ``disparity_error_px``
-   + (the spread of the four blended disparities) rectified pixels of the
-   measured one, i.e. within the angle Δd/f (f: rectified focal length, the
-   largest angle per pixel of a pinhole) of the partner's ray to X̂; the
-   reference ray is the pixel's own; both poses are within e_t, e_r. So the
-   baseline (through the ray angle), the depth and the pose error all enter.
+   assumptions are that a checked match is within Δ = ``disparity_error_px`` of the
+   true disparity at its rectified pixel and that the true disparity inside the cell of
+   four pixels lies between its values at the corners; so the true match is within
+   Δ + (spread of the four)/2 rectified pixels of the midpoint, i.e. within that many
+   times 1/f (f: rectified focal length, the largest angle per pixel of a pinhole) of
+   the partner's ray to X̂; the reference ray is the pixel's own; both poses are within
+   e_t, e_r. So the baseline (through the ray angle), the depth and the pose error all
+   enter. Derivation: docs/design.md, 'Dense depth ε'.
 6. *Fusion*: a pixel survives when at least ``min_pairs`` pairs measured it and
-   the intervals [r − ε, r + ε] of all of them overlap the tightest one (disjoint
-   intervals contradict the assumption in some pair); it gets the hull of those
-   intervals (sound when any one of them is). Pixels whose ε exceeds the cap
+   their intervals [r − ε, r + ε] share a point; assuming at most one of them is
+   wrong, it gets [second-largest lower end, second-smallest upper end] (with two
+   pairs: their hull). Pixels whose ε exceeds the cap
    are dropped and counted, and so are pixels on the rim of a depth region
    (a neighbour missing) or whose surface, from the fused map, is seen more
    obliquely than ``max_incidence_deg``: block matching of a foreshortened
@@ -47,7 +49,7 @@ Steps, for the views registered in a :class:`~scan2cage.multiview.sfm.SparseMode
 The result is one image-organised :class:`~scan2cage.ingest.records.RayBundle`
 per view with ``range_noise`` per ray, which the 3D carver takes like a depth
 camera's frame. What the model cannot see is a wrong match that passes both
-checks in two pairs; textureless regions mostly fail the checks (SGBM's
+checks in two pairs of one pixel; textureless regions mostly fail the checks (SGBM's
 uniqueness ratio) and are counted as uncovered, never filled in.
 
 Example (the pair ranking on a ring of 8 views 45° apart, looking at the origin):
@@ -85,7 +87,10 @@ _DISTORTIONS = ("plumb_bob", "rational_polynomial", "", "none")
 class DenseOptions:
     """Pair choice, matching and error-model settings of the dense path (pixels, degrees)."""
 
-    neighbours: int = 4  # partners each view picks (a pair serves both of its views)
+    #: partners each view picks (a pair serves both of its views); more pairs measure more
+    #: pixels twice and, with at most one wrong, narrow the fused interval: on the sample mug
+    #: 8 gave an unknown fraction of 0.41 (4: 0.50)
+    neighbours: int = 8
     min_angle_deg: float = 5.0  # triangulation angle at the view's sparse points
     max_angle_deg: float = 45.0
     #: wider: smaller ε, but SGBM matches less of a curved surface, and false matches grow: on
@@ -116,7 +121,9 @@ class DenseOptions:
     #: the assumption the per-pixel ε rests on: a match that passed the checks is within
     #: this many rectified pixels of the true one
     disparity_error_px: float = 1.0
-    min_pairs: int = 2  # pairs whose depth intervals must agree for a pixel to be kept
+    #: pairs whose depth intervals must share a point for a pixel to be kept (≥ 2: the fused
+    #: interval assumes at most one of them wrong)
+    min_pairs: int = 2
     #: pixels whose surface (from the fused depth map: the cross product of the central
     #: differences) is seen more obliquely than this are dropped: block matching of a
     #: foreshortened surface is biased beyond ``disparity_error_px`` (seen: ~5 px on a table
@@ -126,12 +133,12 @@ class DenseOptions:
     num_threads: int | None = None  # pairs matched at once; None: every CPU
 
     def __post_init__(self) -> None:
-        if not (self.neighbours >= 1 and self.min_pairs >= 1 and self.max_side >= 32
+        if not (self.neighbours >= 1 and self.min_pairs >= 2 and self.max_side >= 32
                 and self.grid_side >= 16 and self.block_size >= 1 and self.block_size % 2 == 1
                 and 16 <= self.max_disparities and 0 <= self.uniqueness_ratio <= 100
                 and self.rim_px >= 0
                 and self.min_texture >= 0):
-            raise InvalidInput(f"dense options: need neighbours ≥ 1, min_pairs ≥ 1, max_side ≥ "
+            raise InvalidInput(f"dense options: need neighbours ≥ 1, min_pairs ≥ 2, max_side ≥ "
                                f"32, an odd block_size, max_disparities ≥ 16, a uniqueness "
                                f"ratio in [0, 100], min_texture ≥ 0 and rim_px ≥ 0, got {self}")
         if not 0 < self.max_incidence_deg <= 90:
@@ -718,12 +725,11 @@ def _depth_on_grid(grid: CameraModel, r: np.ndarray, p: np.ndarray, disp: np.nda
     x0, y0 = np.floor(x), np.floor(y)
     ok = (rect[:, 2] > 0) & (x0 >= 0) & (x0 < w - 1) & (y0 >= 0) & (y0 < h - 1)
     i, j = y0[ok].astype(np.int64), x0[ok].astype(np.int64)
-    fx, fy = x[ok] - j, y[ok] - i
     q = np.stack([disp[i, j], disp[i, j + 1], disp[i + 1, j], disp[i + 1, j + 1]])
-    blend = ((1 - fy) * ((1 - fx) * q[0] + fx * q[1]) + fy * ((1 - fx) * q[2] + fx * q[3]))
-    spread = q.max(axis=0) - q.min(axis=0)  # NaN if any of the four is missing
-    err = o.disparity_error_px + spread
-    blend = blend - offset  # the disparity f·B/depth
+    lo, hi = q.min(axis=0), q.max(axis=0)  # NaN if any of the four is missing
+    # the true disparity at (x, y) lies in [lo − Δ, hi + Δ] (docs/design.md, 'Dense depth ε')
+    err = o.disparity_error_px + (hi - lo) / 2
+    blend = (lo + hi) / 2 - offset  # the disparity f·B/depth
     good = np.isfinite(blend) & (blend > err)
     idx = np.flatnonzero(ok)[good]
     rng = np.full(len(rays), np.nan)
@@ -748,22 +754,19 @@ def _depth_on_grid(grid: CameraModel, r: np.ndarray, p: np.ndarray, disp: np.nda
 
 def _fuse(ranges: np.ndarray, eps: np.ndarray, min_pairs: int
           ) -> tuple[np.ndarray, np.ndarray, int]:
-    """Per pixel, the hull of the pairs' intervals that overlap the tightest one, where at
-    least ``min_pairs`` do; and how many measured pixels had too few agreeing pairs."""
-    lo, hi = ranges - eps, ranges + eps
-    measured = np.isfinite(ranges)
-    tight = np.where(measured, eps, np.inf).argmin(axis=0)
-    cols = np.arange(ranges.shape[1])
-    t_lo, t_hi = lo[tight, cols], hi[tight, cols]
-    agree = measured & (lo <= t_hi) & (hi >= t_lo)
-    count = agree.sum(axis=0)
-    # under the assumption every interval holds the truth, so they cannot be disjoint: a pixel
-    # whose pairs contradict each other breaks it in some pair, and which one is unknown
-    count = np.where(count == measured.sum(axis=0), count, 0)
-    with np.errstate(invalid="ignore"):
-        h_lo = np.where(agree, lo, np.inf).min(axis=0)
-        h_hi = np.where(agree, hi, -np.inf).max(axis=0)
-    keep = count >= min_pairs
-    h_lo, h_hi = np.where(keep, h_lo, np.nan), np.where(keep, h_hi, np.nan)
-    r, e = (h_lo + h_hi) / 2, (h_hi - h_lo) / 2
-    return r, e, int(np.sum(measured.any(axis=0) & ~keep))
+    """Per pixel measured by k ≥ ``min_pairs`` pairs whose intervals [r − ε, r + ε] share a
+    point, the interval [second-largest lower end, second-smallest upper end]; and how many
+    measured pixels were dropped (too few pairs, or intervals with no common point).
+
+    Under the assumption that at most one of a pixel's pairs breaks the 1 px bound, the truth
+    lies in the intersection of all intervals but one, for some one; the union of those k
+    intersections is exactly that interval (with k = 2: the hull of the two). Disjoint
+    intervals break the assumption (two pairs wrong, or the one wrong pair is unknown):
+    dropped. docs/design.md, 'Dense depth ε'.
+    """
+    lo = np.sort(np.where(np.isfinite(ranges), ranges - eps, -np.inf), axis=0)
+    hi = np.sort(np.where(np.isfinite(ranges), ranges + eps, np.inf), axis=0)
+    count = np.isfinite(ranges).sum(axis=0)
+    keep = (count >= min_pairs) & (lo[-1] <= hi[0])
+    h_lo, h_hi = np.where(keep, lo[-2], np.nan), np.where(keep, hi[1], np.nan)
+    return (h_lo + h_hi) / 2, (h_hi - h_lo) / 2, int(np.sum((count > 0) & ~keep))
