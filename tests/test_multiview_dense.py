@@ -111,7 +111,7 @@ def test_textureless_views_give_no_depth_and_say_so(runs):
     model = rays.model
     flat = tuple(dataclasses.replace(v, image=np.full_like(v.image, 128)) for v in model.views)
     result = dense_depth(dataclasses.replace(model, views=flat), rays.roi,
-                         DenseOptions(neighbours=1, min_pairs=1), 0.0, 0.0, 0.005)
+                         DenseOptions(neighbours=2), 0.0, 0.0, 0.005)
     assert result.bundles == [] and result.report["pixels_kept"] == 0
     assert all(v["coverage"] == 0 for v in result.report["views"])
     assert result.report["pairs_matched"] == result.report["pairs"] > 0
@@ -187,6 +187,8 @@ def test_bad_dense_options():
         DenseOptions(block_size=4)
     with pytest.raises(InvalidInput, match="disparity_error_px"):
         DenseOptions(disparity_error_px=0.0)
+    with pytest.raises(InvalidInput, match="min_pairs ≥ 2"):  # the fusion lets one pair fail
+        DenseOptions(min_pairs=1)
 
 
 def test_dense_rays_are_carved_with_the_poses_error_not_the_sparse_snapping_angle(runs):

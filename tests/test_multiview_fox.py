@@ -27,7 +27,7 @@ ROI = (*(CENTRE - 2.0), *(CENTRE + 2.0))
 FOX = SensorAssumptions(range_noise=0.0, min_thickness=0.4, min_feature_radius=0.2,
                         voxel_size=0.05)  # fox units; ears ≈ 0.5 thick
 OPTIONS = MultiviewOptions(
-    selection=ViewSelection(max_views=12),  # 12 of the 20 photos keep the test short
+    selection=ViewSelection(max_views=20),  # all 20 photos: more pairs measure each fox pixel
     sfm=SfmOptions(max_image_size=640),  # SIFT on 360×640 copies of the 1080×1920 photos
     errors=PointErrorModel(pixel_sigma=1.0),  # JPEG photos: keypoints good to 3 px
     max_grid_side=512)
@@ -43,7 +43,7 @@ def fox(tmp_path_factory):
 def test_fox_reconstructs_with_the_given_poses(fox):
     report = fox.model.report
     assert report["path"] == "known_poses"
-    assert report["views"] == 12 and report["views_registered"] == 12
+    assert report["views"] == 20 and report["views_registered"] == 20
     assert report["pose_check"]["median_px"] < 2.0  # the given poses explain the matches
     assert report["reprojection_error_px"]["mean"] < 2.5
     assert report["reprojection_error_px"]["max"] < 4.0 + 1e-9  # COLMAP's filter
@@ -68,12 +68,15 @@ def test_fox_dense_depth_agrees_with_the_sparse_points(fox):
     """The photos are 360×640 portraits with wide, converging baselines (disparities of
     300–1000 px with aligned principal points: 0.05 % coverage); each rectified image now
     holds its view of the region. No truth here: every dense pixel a usable sparse point of
-    its view projects into must agree with it (|Δr| ≤ both ε; measured: 147 of 147). Issue
-    15's target, 30 % of the fox's pixels in every view, is not met (measured: 20,474
-    pixels kept in 10 of the 12 views, ≤ 5 % of the fox's pixels in each)."""
+    its view projects into must agree with it (|Δr| ≤ both ε; measured: 599 of 599). Issue
+    15's target, 30 % of the fox's pixels in every view, is not met: 67,146 pixels kept in
+    the 20 views; of the fox's pixels (proxy: the convex hull of the usable sparse points
+    more than 0.1 in front of the RANSAC plane of the wall behind it) 0–18.7 % per view,
+    median 3.5 % (SGBM blocks of 9 and min_texture 2: median 10.2 %, up to 77 %, but on
+    the sample mug those settings left 4 pixels up to 1.6 ε off)."""
     dense = fox.dense
-    assert dense is not None and dense.report["pixels_kept"] > 10_000
-    assert len(dense.bundles) >= 8
+    assert dense is not None and dense.report["pixels_kept"] > 40_000
+    assert len(dense.bundles) >= 16
     model, points = fox.model, fox.points
     owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
     sources = [v.source for v in model.views]
