@@ -93,16 +93,17 @@ def _gram_inverse(M, m, Gi, G):
 
 
 @njit(cache=True)
-def _face_point(c, M, r, Gi, m, y, lam, res):
-    """y = projection of c onto {x : M x = r} (m rows), lam its multipliers: c − y = Mᵀ lam.
+def _face_solve(c, M, r, offset, Gi, m, y, lam):
+    """y = projection of c onto {x : M x = offset·r} (m rows), lam its multipliers: c − y = Mᵀ lam.
 
-    ``res`` is scratch of length η.
+    With ``offset`` 0 it is the map's linear part: how y and lam of the face's
+    projection change per unit move of the point along c.
     """
     eta = c.shape[0]
     for i in range(m):
         s = 0.0
         for j in range(m):
-            w = -r[j]
+            w = -offset * r[j]
             for k in range(eta):
                 w += M[j, k] * c[k]
             s += Gi[i, j] * w
@@ -112,6 +113,16 @@ def _face_point(c, M, r, Gi, m, y, lam, res):
         for i in range(m):
             s -= M[i, k] * lam[i]
         y[k] = s
+
+
+@njit(cache=True)
+def _face_point(c, M, r, Gi, m, y, lam, res):
+    """y = projection of c onto {x : M x = r} (m rows), lam its multipliers: c − y = Mᵀ lam.
+
+    ``res`` is scratch of length η.
+    """
+    eta = c.shape[0]
+    _face_solve(c, M, r, 1.0, Gi, m, y, lam)
     # one step of iterative refinement: nearly parallel rows make Gi ill-conditioned
     for j in range(m):
         w = -r[j]
@@ -125,25 +136,6 @@ def _face_point(c, M, r, Gi, m, y, lam, res):
         for k in range(eta):
             y[k] -= M[i, k] * s
         lam[i] += s
-
-
-@njit(cache=True)
-def _face_direction(d, M, Gi, m, dy, dlam):
-    """How y and lam of ``_face_point`` change per unit move of c along d."""
-    eta = d.shape[0]
-    for i in range(m):
-        s = 0.0
-        for j in range(m):
-            w = 0.0
-            for k in range(eta):
-                w += M[j, k] * d[k]
-            s += Gi[i, j] * w
-        dlam[i] = s
-    for k in range(eta):
-        s = d[k]
-        for i in range(m):
-            s -= M[i, k] * dlam[i]
-        dy[k] = s
 
 
 @njit(cache=True)
@@ -340,7 +332,8 @@ def _minimise(elem, tab, c, X):
         best_t = 1.0
         ev_k, ev_add, ev_row = -1, False, -1
         for k in range(phi):
-            _face_direction(delta, Ms[k], Gis[k], ms[k], dp[k], dlam[k])
+            # how the projection moves along delta: the face map's linear part
+            _face_solve(delta, Ms[k], rs[k], 0.0, Gis[k], ms[k], dp[k], dlam[k])
             p = elem[k]
             for i in range(h_off[p], h_off[p + 1]):
                 active = False
