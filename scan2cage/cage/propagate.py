@@ -39,6 +39,8 @@ __all__ = [
     "Roadmap",
     "Search",
     "advance",
+    "max_moves",
+    "moves",
     "new_search",
     "relax",
     "run_pairwise",
@@ -143,36 +145,63 @@ def _seed(graph, dstar, vheap):
 
 
 @njit(cache=True)
-def _expand(v, graph, dstar, final, eheap, lazy, counters):
+def max_moves(graph):
+    """The most edges out of one vertex: φ fingers times the most crossings of one cell."""
+    deg = 0
+    for a in range(graph.n_cells):
+        deg = max(deg, graph.cf_off[a + 1] - graph.cf_off[a])
+    return graph.verts.shape[1] * deg
+
+
+@njit(cache=True)
+def moves(graph, t, out):
+    """The edges out of vertex t, one finger crossing one facet or pinch contact; returns n.
+
+    Row i < n of ``out`` (``max_moves(graph)`` rows of 3) is (finger j, crossing f, index of
+    the vertex reached, −1 when it was pruned). Of interchangeable fingers in one cell only
+    the first moves.
+    """
     ranks, dense, n_cells, binom, symmetric = (graph.ranks, graph.dense, graph.n_cells,
                                               graph.binom, graph.symmetric)
     cf_off, cell_facets, facet_cells = graph.cf_off, graph.cell_facets, graph.facet_cells
-    Dcc, Dfc, W, ceiling = graph.Dcc, graph.Dfc, graph.W, graph.ceiling
-    t = graph.verts[v]
-    phi = t.shape[0]
-    for j in range(phi):
+    n = 0
+    for j in range(t.shape[0]):
         if symmetric and j > 0 and t[j] == t[j - 1]:
             continue
         a = t[j]
         for q in range(cf_off[a], cf_off[a + 1]):
             f = cell_facets[q]
             b = facet_cells[f, 0] if facet_cells[f, 1] == a else facet_cells[f, 1]
-            w = index_of(neighbour(t, j, b, symmetric), symmetric, n_cells, binom, ranks, dense)
-            if w < 0:
-                counters[PRUNED_TARGET] += 1  # the target was pruned: its bound reaches the ceiling
-                continue
-            if final[w]:
-                continue
-            key = dstar[v]
-            if lazy:
-                key = max(key, _edge_bound(t, j, f, W, Dcc, Dfc))
-            if key >= dstar[w] or key >= ceiling:
-                counters[SKIPPED] += 1
-                if key >= ceiling:
-                    counters[CEILING] += 1
-                continue
-            heapq.heappush(eheap, (key, np.int64(v), np.int64(j), np.int64(f), np.int64(w)))
-            counters[QUEUED] += 1
+            out[n, 0] = j
+            out[n, 1] = f
+            out[n, 2] = index_of(neighbour(t, j, b, symmetric), symmetric, n_cells, binom, ranks,
+                                 dense)
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def _expand(v, graph, dstar, final, eheap, lazy, counters, out):
+    """Queue the edges out of the settled vertex v that can still improve their target."""
+    Dcc, Dfc, W, ceiling = graph.Dcc, graph.Dfc, graph.W, graph.ceiling
+    t = graph.verts[v]
+    for i in range(moves(graph, t, out)):
+        j, f, w = out[i, 0], out[i, 1], out[i, 2]
+        if w < 0:
+            counters[PRUNED_TARGET] += 1  # the target was pruned: its bound reaches the ceiling
+            continue
+        if final[w]:
+            continue
+        key = dstar[v]
+        if lazy:
+            key = max(key, _edge_bound(t, j, f, W, Dcc, Dfc))
+        if key >= dstar[w] or key >= ceiling:
+            counters[SKIPPED] += 1
+            if key >= ceiling:
+                counters[CEILING] += 1
+            continue
+        heapq.heappush(eheap, (key, np.int64(v), j, f, w))
+        counters[QUEUED] += 1
 
 
 @njit(cache=True)
@@ -183,6 +212,7 @@ def advance(graph, dstar, final, vheap, eheap, lazy, counters, b_key, b_u, b_w, 
     """
     verts, n_cells = graph.verts, graph.n_cells
     cap = b_key.shape[0]
+    out = np.empty((max_moves(graph), 3), dtype=np.int64)
     while True:
         vk = vheap[0][0] if len(vheap) > 0 else np.inf
         ek = eheap[0][0] if len(eheap) > 0 else np.inf
@@ -194,7 +224,7 @@ def advance(graph, dstar, final, vheap, eheap, lazy, counters, b_key, b_u, b_w, 
                 continue
             final[v] = True
             counters[SETTLED] += 1
-            _expand(v, graph, dstar, final, eheap, lazy, counters)
+            _expand(v, graph, dstar, final, eheap, lazy, counters, out)
             continue
         n = 0
         while len(eheap) > 0 and eheap[0][0] < vk and n < cap:

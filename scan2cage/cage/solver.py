@@ -36,11 +36,12 @@ from scan2cage.cage.propagate import (
     SKIPPED,
     SOLVED,
     Roadmap,
-    neighbour,
+    max_moves,
+    moves,
     new_search,
     vertex_bound,
 )
-from scan2cage.cage.roadmap import binomial_table, enumerate_vertices, index_of, vertex_count
+from scan2cage.cage.roadmap import binomial_table, enumerate_vertices, vertex_count
 from scan2cage.cage.table import PolytopeTable, pack_complex
 from scan2cage.errors import InvalidInput
 
@@ -136,30 +137,22 @@ def _vertex_bounds(verts, W, Dcc):
 @njit(cache=True)
 def _caging_edges(graph, caging):
     """Edges (u, w, element) between caging vertices, u < w, one finger crossing one facet."""
-    verts, ranks, dense, n_cells, binom, symmetric = (graph.verts, graph.ranks, graph.dense,
-                                                     graph.n_cells, graph.binom, graph.symmetric)
-    cf_off, cell_facets, facet_cells = graph.cf_off, graph.cell_facets, graph.facet_cells
+    verts, n_cells = graph.verts, graph.n_cells
     phi = verts.shape[1]
+    buf = np.empty((max_moves(graph), 3), dtype=np.int64)
     us, ws, elems = [], [], []
     for u in range(verts.shape[0]):
         if not caging[u]:
             continue
         t = verts[u]
-        for j in range(phi):
-            if symmetric and j > 0 and t[j] == t[j - 1]:
-                continue
-            a = t[j]
-            for q in range(cf_off[a], cf_off[a + 1]):
-                f = cell_facets[q]
-                b = facet_cells[f, 0] if facet_cells[f, 1] == a else facet_cells[f, 1]
-                w = index_of(neighbour(t, j, b, symmetric), symmetric, n_cells, binom, ranks,
-                             dense)
-                if w > u and caging[w]:
-                    e = t.copy()
-                    e[j] = n_cells + f
-                    us.append(u)
-                    ws.append(w)
-                    elems.append(e)
+        for i in range(moves(graph, t, buf)):
+            j, f, w = buf[i, 0], buf[i, 1], buf[i, 2]
+            if w > u and caging[w]:
+                e = t.copy()
+                e[j] = n_cells + f
+                us.append(u)
+                ws.append(w)
+                elems.append(e)
     out = np.empty((len(elems), phi), dtype=np.int64)
     for i in range(len(elems)):
         out[i] = elems[i]
