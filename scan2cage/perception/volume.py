@@ -97,6 +97,15 @@ def _check_bundle(b: RayBundle) -> None:
 
 
 @numba.njit(cache=True)
+def _scalars(face):
+    """A :class:`FaceGrid` as scalars for the passes' inner loops: axis, e1 and e2 by
+    component, then x0, y0, dx, dy, width, height."""
+    return (face.axis[0], face.axis[1], face.axis[2], face.e1[0], face.e1[1], face.e1[2],
+            face.e2[0], face.e2[1], face.e2[2], face.x0, face.y0, face.dx, face.dy, face.width,
+            face.height)
+
+
+@numba.njit(cache=True)
 def _free_pass(covered, g0, v, o, rho_p, face, seg, rep, dirs, free_len):
     """Rule out voxel centres within rho_p of a free segment.
 
@@ -106,11 +115,7 @@ def _free_pass(covered, g0, v, o, rho_p, face, seg, rep, dirs, free_len):
     around the centre's projection.
     """
     nx, ny, nz = covered.shape
-    ax0, ax1, ax2 = face.axis[0], face.axis[1], face.axis[2]
-    a0, a1, a2 = face.e1[0], face.e1[1], face.e1[2]
-    b0, b1, b2 = face.e2[0], face.e2[1], face.e2[2]
-    x0, y0, dx, dy = face.x0, face.y0, face.dx, face.dy
-    width, height = face.width, face.height
+    ax0, ax1, ax2, a0, a1, a2, b0, b1, b2, x0, y0, dx, dy, width, height = _scalars(face)
     for i in range(nx):
         px = g0[0] + (i + 0.5) * v - o[0]
         for j in range(ny):
@@ -191,11 +196,7 @@ def _end_pass(covered, g0, v, o, dirs, free_len, rho_p):
 def _occupied_pass(occupied, g0, v, o, face, near, far):
     """Mark voxels whose footprint cells all certify their distance range as inside P."""
     nx, ny, nz = occupied.shape
-    ax0, ax1, ax2 = face.axis[0], face.axis[1], face.axis[2]
-    a0, a1, a2 = face.e1[0], face.e1[1], face.e1[2]
-    b0, b1, b2 = face.e2[0], face.e2[1], face.e2[2]
-    x0, y0, dx, dy = face.x0, face.y0, face.dx, face.dy
-    width, height = face.width, face.height
+    ax0, ax1, ax2, a0, a1, a2, b0, b1, b2, x0, y0, dx, dy, width, height = _scalars(face)
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
@@ -319,11 +320,7 @@ def _seen_through_pass(occupied, flagged, g0, v, o, face, slot, rays, dirs, free
     (``slot`` holds positions into ``rays``); the segment is clipped to the
     voxel box (slab test). Best effort: it only checks the voxels occupied so far.
     """
-    ax0, ax1, ax2 = face.axis[0], face.axis[1], face.axis[2]
-    a0, a1, a2 = face.e1[0], face.e1[1], face.e1[2]
-    b0, b1, b2 = face.e2[0], face.e2[1], face.e2[2]
-    x0, y0, dx, dy = face.x0, face.y0, face.dx, face.dy
-    width, height = face.width, face.height
+    ax0, ax1, ax2, a0, a1, a2, b0, b1, b2, x0, y0, dx, dy, width, height = _scalars(face)
     idx = np.argwhere(occupied)
     for m in range(idx.shape[0]):
         i, j, k = idx[m, 0], idx[m, 1], idx[m, 2]
