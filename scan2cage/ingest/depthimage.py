@@ -31,7 +31,6 @@ from scan2cage.ingest.camera import CameraModel
 from scan2cage.ingest.fields import as_bytes, header_of
 from scan2cage.ingest.neighbours import grid_triangles
 from scan2cage.ingest.records import RayBundle
-from scan2cage.ingest.tf import rotate
 
 __all__ = ["DEPTH_ENCODINGS", "depth_metres", "image_rows", "read_depth_image"]
 
@@ -93,15 +92,5 @@ def read_depth_image(message: Any, camera: CameraModel, pose: np.ndarray, source
         triangles = (np.cumsum(known) - 1)[triangles]
         rays, ranges, shape = rays[known], ranges[known], None
         pixels = np.argwhere(known.reshape(depth.shape))
-    pose = np.asarray(pose, dtype=float)
-    return RayBundle(
-        stamp_ns=stamp,
-        source=source,
-        origin=pose[:3, 3].copy(),
-        directions=rotate(rays, pose),
-        ranges=ranges,
-        triangles=triangles,
-        max_range=float(max_range),
-        image_shape=shape,
-        pixels=pixels,
-    )
+    return RayBundle.from_sensor(stamp, source, pose, rays, ranges, triangles, max_range,
+                                 image_shape=shape, pixels=pixels)

@@ -31,7 +31,6 @@ from scan2cage.errors import UnsupportedMessage
 from scan2cage.ingest.fields import as_bytes, header_of
 from scan2cage.ingest.neighbours import direction_triangles, grid_triangles
 from scan2cage.ingest.records import RayBundle
-from scan2cage.ingest.tf import rotate
 
 __all__ = ["POINTFIELD_DTYPES", "cloud_points", "read_pointcloud2"]
 
@@ -109,14 +108,5 @@ def read_pointcloud2(message: Any, pose: np.ndarray, source: str,
         pixels = np.argwhere(valid.reshape(int(message.height), int(message.width)))
     else:
         triangles = direction_triangles(directions)
-    pose = np.asarray(pose, dtype=float)
-    return RayBundle(
-        stamp_ns=stamp,
-        source=source,
-        origin=pose[:3, 3].copy(),
-        directions=rotate(directions, pose),
-        ranges=ranges,
-        triangles=triangles.astype(np.int64),
-        max_range=float(max_range),
-        pixels=pixels,
-    )
+    return RayBundle.from_sensor(stamp, source, pose, directions, ranges,
+                                 triangles.astype(np.int64), max_range, pixels=pixels)

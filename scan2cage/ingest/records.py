@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scan2cage.ingest.tf import rotate
+
 __all__ = ["PlanarScan", "RayBundle"]
 
 
@@ -59,3 +61,15 @@ class RayBundle:
     pixels: np.ndarray | None = None  # (k, 2) int (row, col) of each ray in its sensor's image
     # grid, when the rays are some of that grid's (organised clouds, depth images whose rays
     # of unknown direction were dropped); with ``image_shape`` ray i is pixel divmod(i, W)
+
+    @classmethod
+    def from_sensor(cls, stamp_ns: int, source: str, pose: np.ndarray, directions: np.ndarray,
+                    ranges: np.ndarray, triangles: np.ndarray, max_range: float,
+                    image_shape: tuple[int, int] | None = None,
+                    pixels: np.ndarray | None = None) -> RayBundle:
+        """The frame whose ``directions`` are in the sensor's frame, the sensor at the 4×4
+        ``pose`` (its frame in the fixed frame): the readers' common last step."""
+        pose = np.asarray(pose, dtype=float)
+        return cls(stamp_ns=stamp_ns, source=source, origin=pose[:3, 3].copy(),
+                   directions=rotate(directions, pose), ranges=ranges, triangles=triangles,
+                   max_range=float(max_range), image_shape=image_shape, pixels=pixels)
