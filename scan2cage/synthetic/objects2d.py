@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import manifold3d
 import numpy as np
@@ -42,6 +43,7 @@ __all__ = [
     "OBJECTS_2D",
     "Object2D",
     "arc_sagitta",
+    "build_named",
     "dumbbell",
     "gear",
     "key",
@@ -60,6 +62,7 @@ DEFAULT_QUAD_SEGS = 16
 _THICKNESS_STEP_M = 1e-4  # declared thickness is rounded down to this step
 _DUPLICATE_M = 1e-6  # vertices closer than this are merged
 _SHORT_EDGE_M = 1e-5  # normals of shorter edges are rounding noise: no chords from them
+T = TypeVar("T")
 
 
 def thickness_assumption(wall_m: float, feature_radius_m: float,
@@ -386,9 +389,21 @@ def make_object2d(name: str, **params: float) -> Object2D:
     >>> make_object2d("gear", teeth=10).params["teeth"]
     10
     """
+    return build_named(OBJECTS_2D, "2D", name, params)
+
+
+def build_named(library: Mapping[str, Callable[..., T]], kind: str, name: str,
+                params: Mapping[str, float]) -> T:
+    """``library[name](**params)``; an unknown name is InvalidInput listing the ``kind`` objects.
+
+    >>> build_named(OBJECTS_2D, "2D", "disc", {})
+    Traceback (most recent call last):
+    ...
+    scan2cage.errors.InvalidInput: unknown 2D object 'disc'; expected one of ['dumbbell', ...
+    """
     try:
-        builder = OBJECTS_2D[name]
+        builder = library[name]
     except KeyError:
-        raise InvalidInput(f"unknown 2D object {name!r}; expected one of {sorted(OBJECTS_2D)}") \
+        raise InvalidInput(f"unknown {kind} object {name!r}; expected one of {sorted(library)}") \
             from None
     return builder(**params)

@@ -38,6 +38,7 @@ from scan2cage.errors import InvalidGeometry, InvalidInput
 from scan2cage.synthetic.objects2d import (
     DEFAULT_FILLET_M,
     arc_sagitta,
+    build_named,
     round_corners,
     thickness_assumption,
 )
@@ -353,9 +354,4 @@ def make_object3d(name: str, **params: float) -> Object3D:
     >>> make_object3d("torus", edge_length=0.004).name
     'torus'
     """
-    try:
-        builder = OBJECTS_3D[name]
-    except KeyError:
-        raise InvalidInput(f"unknown 3D object {name!r}; expected one of {sorted(OBJECTS_3D)}") \
-            from None
-    return builder(**params)
+    return build_named(OBJECTS_3D, "3D", name, params)
