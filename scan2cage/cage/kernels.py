@@ -92,7 +92,7 @@ def _gram_inverse(M, m, Gi, G):
             Gi[i, j] = G[i, m + j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _face_solve(c, M, r, offset, Gi, m, y, lam):
     """y = projection of c onto {x : M x = offset·r} (m rows), lam its multipliers: c − y = Mᵀ lam.
 
