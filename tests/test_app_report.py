@@ -136,3 +136,30 @@ def test_the_table_states_the_audits_yield(batch_out):
     total = sum(r["true_sets"] or 0 for r in rows.values())
     assert f"yield: {found} of the {total} caging sets" in index
     assert "<th>true sets found</th>" in index and "<th>margin kept</th>" in index
+
+
+def test_a_one_panel_caging_figure_keeps_its_whole_title(tmp_path, monkeypatch):
+    """A figure of one caging set is 3 inches wide: its one-line title was cut off at both
+    sides (the dumbbell slab's "… 2 fingers of radius 0.01 m: 1 cagin…")."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from shapely.geometry import Point
+
+    from scan2cage.cage.cagemap import CagingSet
+    from scan2cage.report import plot_planar
+
+    figures = []
+    monkeypatch.setattr(plot_planar.plt, "close", figures.append)
+    body = Point(0, 0).buffer(1.0)
+    title = "P⁻ ⊆ P ⊆ P⁺, 2 fingers of radius 0.01 m: 1 caging set for every shape of the family"
+    sets = [CagingSet(0, 4.0, 1.0, np.array([[-1.5, 0.0], [1.5, 0.0]]), 3, False)]
+    plot_planar.plot_caging_sets(tmp_path / "c.png", body, body.buffer(0.1), sets, title=title)
+    fig = figures[0]
+    renderer = fig.canvas.get_renderer()
+    box = fig._suptitle.get_window_extent(renderer)
+    inside = fig.bbox
+    assert inside.x0 <= box.x0 and box.x1 <= inside.x1 and box.y1 <= inside.y1
+    assert " ".join(fig._suptitle.get_text().split()).startswith(title)
+    axes_top = max(ax.get_window_extent(renderer).y1 for ax in fig.axes if ax.get_visible())
+    assert axes_top < box.y0  # the title does not run into the panel
+    plt.close(fig)

@@ -8,6 +8,7 @@ common scale so panels compare.
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -55,6 +56,13 @@ def draw_formation(ax, rep: np.ndarray, color: str, size: float,
             x, y = spot * 1e-6 * size
             ax.annotate(f"×{count}", (x, y), xytext=(4, 4), textcoords="offset points",
                         fontsize=7, zorder=5)
+
+
+def _wrapped(text: str, width_in: float, fontsize: float) -> list[str]:
+    """``text``'s lines wrapped to a figure ``width_in`` inches wide (a one-panel figure cut
+    its title off at both sides)."""
+    chars = max(20, int(width_in * 72 / (0.55 * fontsize)))
+    return [part for line in text.split("\n") for part in textwrap.wrap(line, chars) or [""]]
 
 
 def plot_caging_sets(
@@ -109,8 +117,10 @@ def plot_caging_sets(
         ax.set_ylim(lo[1] - pad, hi[1] + pad)
         ax.set_title("no caging set", fontsize=9)
     more = f" (first {len(shown)} of {len(sets)})" if len(sets) > len(shown) else ""
-    fig.suptitle(f"{title}{more}\nred bar: √(d* − d_min), "
-                 f"{bar_scale:.3g}× to scale", fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.5 / fig.get_figheight()))  # room for the title
+    lines = _wrapped(f"{title}{more}\nred bar: √(d* − d_min), {bar_scale:.3g}× to scale",
+                     fig.get_figwidth(), 9)
+    fig.suptitle("\n".join(lines), fontsize=9)
+    room = (0.2 + 0.16 * len(lines)) / fig.get_figheight()  # the title's lines, in inches
+    fig.tight_layout(rect=(0, 0, 1, 1 - room))
     fig.savefig(path, dpi=110)
     plt.close(fig)
