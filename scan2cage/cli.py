@@ -46,7 +46,10 @@ def _roadmap_limit(text: str) -> int:
 
 
 def _finger_count(text: str) -> int:
-    return _whole_number(text, 2, "fingers")
+    """``cage --fingers``: read and checked as ``run``'s (one message for both)."""
+    from scan2cage.app.config import RUN_PARAMETERS
+
+    return _parameter_type(next(p for p in RUN_PARAMETERS if p.name == "fingers"))(text)
 
 
 def _non_negative_float(text: str) -> float:

@@ -72,7 +72,7 @@ def test_config_file_mistakes_are_named(tmp_path, text, message):
 
 
 @pytest.mark.parametrize("flags, message", [
-    ({"fingers": 1}, "fingers must be an integer >= 2"),
+    ({"fingers": 1}, "fingers must be a whole number of at least 2"),
     ({"space": "4d"}, "space must be one of"),
     ({"ceiling": -1.0}, "ceiling must be a positive number"),
     ({"range_noise": 0.02}, "min_thickness t = 0.02 m must exceed 2·range_noise"),

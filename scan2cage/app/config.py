@@ -73,6 +73,15 @@ def read_float(text: str) -> float:
         raise ValueError(f"expected a number, got {text!r}") from None
 
 
+def read_reach(text: str) -> float:
+    """A flag's sensor reach in metres (ValueError saying what was expected)."""
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"expected a reach in metres > 0 (inf: unlimited), got {text!r}") \
+            from None
+
+
 def read_box(text: str) -> tuple[float, ...]:
     """A flag's region of interest: 4 (2D) or 6 (3D) comma-separated numbers.
 
@@ -187,7 +196,7 @@ RUN_PARAMETERS: tuple[RunParameter, ...] = (
     RunParameter("z_cut", None, read_float, "3D: ignore everything below this height in the "
                  "fixed frame: a table top under the object", group="bounds", metavar="Z",
                  default_help="a synthetic log's declared table height, else none"),
-    RunParameter("max_range", math.inf, read_float, "reach of PointCloud2 sensors, which do "
+    RunParameter("max_range", math.inf, read_reach, "reach of PointCloud2 sensors, which do "
                  "not record it, in metres; inf: unlimited", group="bounds", metavar="M",
                  default_help="unlimited"),
     RunParameter("max_tf_gap", None, read_float, "never interpolate a pose between TF samples "
@@ -393,12 +402,17 @@ def _generation_assumptions(gen: dict[str, Any]) -> dict[str, tuple[Any, str]]:
     return out
 
 
+#: What the count parameters count: (least value, unit) for their messages.
+_COUNTED = {"max_convex_hull": (1, "convex piece per bound"),
+            "max_facets": (1, "facet per piece")}
+
+
 def _check(name: str, value: Any) -> Any:
     if name in _CHOICES and value not in _CHOICES[name]:
         raise InvalidInput(f"{name} must be one of {_CHOICES[name]}, got {value!r}")
     if name == "fingers" and (not isinstance(value, int) or isinstance(value, bool)
                               or value < 2):
-        raise InvalidInput(f"fingers must be an integer >= 2, got {value!r}")
+        raise InvalidInput(f"fingers must be a whole number of at least 2, got {value!r}")
     if name in ("ceiling", "margin", "rel_tol", "max_tf_gap") and value is not None and not (
             isinstance(value, int | float) and value > 0 and math.isfinite(value)):
         raise InvalidInput(f"{name} must be a positive number, got {value!r}")
@@ -415,9 +429,11 @@ def _check(name: str, value: Any) -> Any:
         raise InvalidInput(f"coacd_threshold must be in (0, 1], got {value!r}")
     if name in ("max_convex_hull", "max_facets") and (not isinstance(value, int)
                                                       or isinstance(value, bool) or value < 1):
-        raise InvalidInput(f"{name} must be a positive integer, got {value!r}")
+        raise InvalidInput(f"{name} must be at least {_COUNTED[name][0]} {_COUNTED[name][1]} "
+                           f"(a whole number), got {value!r}")
     if name == "max_facets" and value < MIN_FACETS:
-        raise InvalidInput(f"max_facets must be at least {MIN_FACETS}, got {value!r}")
+        raise InvalidInput(f"max_facets must be at least {MIN_FACETS} facets per piece, got "
+                           f"{value!r}")
     if name == "max_range" and value is not None and not value > 0:
         raise InvalidInput(f"max_range must be a reach in metres > 0 (inf: unlimited), got "
                            f"{value!r}")

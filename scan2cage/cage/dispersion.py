@@ -74,7 +74,7 @@ class Dispersion:
 def make_dispersion(name: str, fingers: int) -> Dispersion:
     """The named dispersion for ``fingers`` ≥ 2 fingers."""
     if fingers < 2:
-        raise InvalidInput(f"need at least 2 fingers, got {fingers}")
+        raise InvalidInput(f"fingers must be a whole number of at least 2, got {fingers}")
     if name == "pairwise":
         w = np.ones((fingers, fingers)) - np.eye(fingers)
     elif name == "ring":

@@ -58,8 +58,8 @@ class SimplifyOptions:
             raise InvalidInput(f"CoACD resolution must be at least 100 and mcts_iterations at "
                                f"least 1, got {self.resolution} and {self.mcts_iterations}")
         if self.max_facets < MIN_FACETS:
-            raise InvalidInput(f"max_facets must be at least {MIN_FACETS}, got "
-                               f"{self.max_facets}")
+            raise InvalidInput(f"max_facets must be at least {MIN_FACETS} facets per piece, "
+                               f"got {self.max_facets}")
         for name in ("detail", "margin", "max_grow", "coacd_input_tolerance"):
             if not 0 <= getattr(self, name) < 0.5:
                 raise InvalidInput(f"{name} must be a fraction in [0, 0.5) of the mesh's size, "

@@ -32,11 +32,12 @@ def _argparse_error(capsys, argv: list[str]) -> str:
 
 
 @pytest.mark.parametrize(("flag", "value", "expected"), [
-    ("--max-facets", "1", "need at least 6 facets per piece, got 1"),
-    ("--max-facets", "5", "need at least 6 facets per piece, got 5"),
-    ("--max-convex-hull", "0", "need at least 1 convex piece per bound, got 0"),
+    ("--max-facets", "1", "max_facets must be at least 6 facets per piece, got 1"),
+    ("--max-facets", "5", "max_facets must be at least 6 facets per piece, got 5"),
+    ("--max-convex-hull", "0", "max_convex_hull must be at least 1 convex piece per bound (a "
+                             "whole number), got 0"),
     ("--max-facets", "6.5", "expected a whole number, got '6.5'"),
-    ("--fingers", "1", "need at least 2 fingers, got 1"),
+    ("--fingers", "1", "fingers must be a whole number of at least 2, got 1"),
 ])
 @pytest.mark.parametrize("command", ["cage", "run"])
 def test_count_options_say_what_they_count(tmp_path, capsys, flag, value, expected, command):
@@ -52,7 +53,8 @@ def test_config_max_facets_below_a_cube_names_the_file(tmp_path, capsys):
     config.write_text("max_facets = 3\n")
     assert main(["run", str(STAR), "-o", str(tmp_path / "out"), "--config", str(config)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"scan2cage run: error: {config}: max_facets must be at least 6, got 3"]
+    assert err == [f"scan2cage run: error: {config}: max_facets must be at least 6 facets per "
+                   f"piece, got 3"]
 
 
 @pytest.mark.parametrize("value", ["-1", "0", "nan", "-inf", "far"])
@@ -62,8 +64,11 @@ def test_a_bad_max_range_names_the_option(tmp_path, capsys, value, command):
     if command != "info":
         argv += ["-o", str(tmp_path / "out")]
     line = _argparse_error(capsys, argv)
-    assert f"argument --max-range: expected a reach in metres > 0 (inf: unlimited), got " \
-           f"{value!r}" in line, line
+    read = repr(value) if value == "far" else repr(float(value))  # unreadable, or read
+    said = "expected a reach" if value == "far" else "max_range must be a number" \
+        if value == "nan" else "max_range must be a reach"
+    assert f"argument --max-range: {said}" in line and line.endswith(f"got {read}"), line
+    assert value == "nan" or "in metres > 0 (inf: unlimited)" in line, line
     assert not (tmp_path / "out").exists()
 
 

@@ -87,7 +87,7 @@ def test_report_on_a_run_output_says_what_it_expects(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("text, message", [
-    ('fingers = "x"', "fingers must be an integer >= 2, got 'x'"),
+    ('fingers = "x"', "fingers must be a whole number of at least 2, got 'x'"),
     ("roi = 5", "roi must be a list of 4 (2D) or 6 (3D) numbers"),
     ('z_cut = "abc"', "z_cut must be a number"),
     ("topics = 3", "topics must be a list of topic names"),
