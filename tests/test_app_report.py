@@ -163,3 +163,30 @@ def test_a_one_panel_caging_figure_keeps_its_whole_title(tmp_path, monkeypatch):
     axes_top = max(ax.get_window_extent(renderer).y1 for ax in fig.axes if ax.get_visible())
     assert axes_top < box.y0  # the title does not run into the panel
     plt.close(fig)
+
+
+def test_the_object_page_states_the_finger_radius_and_the_dense_depth(tmp_path):
+    """Every page said "2 point fingers" whatever the radius, and a colour log's page showed
+    nothing of its dense depth (issue 15: coverage, ε, unknown fraction, and the assumptions
+    each pixel's ε rests on)."""
+    from scan2cage.multiview.dense import DenseOptions, dense_assumptions
+    from scan2cage.report.object_report import write_object_report
+
+    stated = dense_assumptions(DenseOptions())
+    doc = {"object": "mug", "status": "ok",
+           "parameters": {"fingers": {"value": 2, "source": "default"},
+                          "dispersion": {"value": "pairwise", "source": "default"}},
+           "finger_radius": {"value_m": 0.01, "source": "default", "model": "spheres"},
+           "cage": {"count": 0}, "cage_inner": {"count": 3},
+           "bounds": {"unknown_fraction": 0.412, "multiview": {"dense": {
+               "assumptions": stated, "pixels_kept": 460471,
+               "pixels_dropped": {"ε above the cap": 74147},
+               "coverage": {"min": 0.215, "median": 0.252, "max": 0.282},
+               "eps_m": {"p10": 0.0015, "p50": 0.0019, "p90": 0.0031, "max": 0.0045}}}}}
+    text = html.unescape(write_object_report(tmp_path, doc).read_text())
+    assert "2 fingers of radius 0.01 m (spheres" in text and "point fingers" not in text
+    assert "21.5 % / 25.2 % / 28.2 %" in text and "460,471" in text and "74,147" in text
+    assert "1.90 mm" in text and "0.412" in text
+    assert all(a in text for a in stated) and "at most one breaks the 1 px bound" in text
+    point = write_object_report(tmp_path, {**doc, "finger_radius": {"value_m": 0.0}})
+    assert "2 point fingers" in point.read_text()

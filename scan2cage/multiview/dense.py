@@ -78,7 +78,7 @@ from scan2cage.multiview.rays import virtual_pinhole
 from scan2cage.multiview.sfm import SparseModel
 from scan2cage.multiview.uncertainty import pair_bounds
 
-__all__ = ["DenseDepth", "DenseOptions", "dense_depth", "grid_triangles"]
+__all__ = ["DenseDepth", "DenseOptions", "dense_assumptions", "dense_depth", "grid_triangles"]
 
 _DISTORTIONS = ("plumb_bob", "rational_polynomial", "", "none")
 
@@ -178,6 +178,16 @@ class _Side:
     eps: np.ndarray
 
 
+def dense_assumptions(options: DenseOptions) -> list[str]:
+    """The assumptions every dense pixel's ε rests on, as the report states them (module
+    docstring, steps 5 and 6; docs/design.md, 'Dense depth ε')."""
+    return [f"a match that passed the checks is within {options.disparity_error_px:g} px of "
+            f"the true disparity at its rectified pixel",
+            "inside a cell of four rectified pixels the true disparity lies between its "
+            "values at the corners",
+            f"of the ≥ {options.min_pairs} pairs that measured a pixel, at most one breaks "
+            f"the {options.disparity_error_px:g} px bound"]
+
 def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOptions,
                 pose_error_m: float, pose_error_rad: float, max_eps_m: float,
                 see_through_fraction: float = 0.25, reach_m: float = 0.0) -> DenseDepth:
@@ -275,7 +285,8 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
     eps_all = np.concatenate(all_eps) if all_eps else np.zeros(0)
     coverage = [e["coverage"] for e in per_view]
     report = {
-        "options": options.to_dict(), "max_eps_m": max_eps_m,
+        "options": options.to_dict(), "assumptions": dense_assumptions(options),
+        "max_eps_m": max_eps_m,
         "pairs": len(pairs), "pairs_matched": sum(not isinstance(x, str) for x in results),
         "skipped": skips, "pixels_kept": len(eps_all), "pixels_dropped": dropped,
         "views": per_view,

@@ -70,8 +70,12 @@ def _cage(doc: dict[str, Any], files: set[str]) -> str:
         return ""
     params = doc.get("parameters") or {}
     fingers = (params.get("fingers") or {}).get("value")
+    radius = doc.get("finger_radius") or {}
+    what = (f"{esc(fingers)} fingers of radius {fmt(radius['value_m'])} m "
+            f"({esc(radius.get('model', ''))}; dispersion of their centres)"
+            if radius.get("value_m") else f"{esc(fingers)} point fingers")
     out = ["<h2>Caging sets</h2>",
-           f"<p>{esc(fingers)} point fingers, {esc((params.get('dispersion') or {}).get('value'))}"
+           f"<p>{what}, {esc((params.get('dispersion') or {}).get('value'))}"
            " dispersion (squared metres); sets counted "
            f"{esc(fam.get('counted', 'up to relabelling the fingers'))}. A formation of a set "
            "cages <em>every</em> shape P with P⁻ ⊆ P ⊆ P⁺ while its dispersion stays below "
@@ -153,6 +157,31 @@ def _sourced(title: str, records: dict[str, Any], meanings: dict[str, str] | Non
     return f"<h2>{esc(title)}</h2>" + table(("name", "value", "meaning", "source"), rows)
 
 
+def _dense(doc: dict[str, Any]) -> str:
+    """Dense depth of a colour log: its assumptions, coverage, ε and what was dropped, and
+    how much of the region stayed unknown."""
+    bounds = doc.get("bounds") or {}
+    dense = (bounds.get("multiview") or {}).get("dense")
+    if not dense:
+        return ""
+    cover, eps = dense.get("coverage") or {}, dense.get("eps_m") or {}
+    rows = [("views with depth, coverage of each view (min / median / max)",
+             " / ".join(f"{100 * cover[k]:.1f} %" for k in ("min", "median", "max")
+                        if k in cover) or "none"),
+            ("pixels kept", f"{dense.get('pixels_kept', 0):,}"),
+            *((f"dropped: {why}", f"{n:,}") for why, n in
+              (dense.get("pixels_dropped") or {}).items()),
+            ("ε of the kept pixels (p10 / p50 / p90 / max)",
+             " / ".join(f"{1e3 * eps[k]:.2f} mm" for k in ("p10", "p50", "p90", "max")
+                        if k in eps) or "none"),
+            ("unknown fraction of the region (neither P⁻ nor carved free)",
+             fmt(bounds.get("unknown_fraction")))]
+    stated = "".join(f"<li>{esc(a)}</li>" for a in dense.get("assumptions") or [])
+    return ("<h2>Dense depth from the colour views</h2>"
+            + (f"<p>Each pixel's ε assumes:</p><ul>{stated}</ul>" if stated else "")
+            + table(("", "value"), rows))
+
+
 def _timings(doc: dict[str, Any]) -> str:
     t = doc.get("timings_s") or {}
     total = sum(t.values()) or 1.0
@@ -209,7 +238,7 @@ def write_object_report(folder: str | Path, doc: dict[str, Any]) -> Path:
     body = (f"<h1>{esc(doc.get('object', '?'))}</h1>" + _header(doc) + _error(doc)
             + ("<h2>Observed points and bounds</h2>" + pictures if "family.png" in files or
                "bounds/bounds.png" in files else "")
-            + _cage(doc, files) + _audit(doc, files)
+            + _dense(doc) + _cage(doc, files) + _audit(doc, files)
             + _sourced("Assumptions the bounds rest on", doc.get("assumptions") or {},
                        MEANINGS)
             + _sourced("Parameters", doc.get("parameters") or {})
