@@ -140,6 +140,29 @@ def test_folders_a_log_no_longer_produces_leave_the_report(good_logs, tmp_path, 
     assert "removed 2 object folders" in capsys.readouterr().out
 
 
+def test_a_rerun_rebuilds_the_pages_of_results_it_keeps(good_logs, tmp_path):
+    """A kept result's page was left as an older version wrote it (the README says the
+    pages are rebuilt): now it is rebuilt from result.json, which stays untouched."""
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    shutil.copy(good_logs[1], folder / "one.mcap")
+    out = tmp_path / "out"
+    settings = settings_from({"voxel_size": FAST["voxel_size"]})
+    run_batch(folder, out, settings)
+    page = out / "objects" / "one" / "report.html"
+    page.write_text("<html>an older page</html>")
+    before = _stamps(out)
+    summary = run_batch(folder, out, settings)
+    assert [r["state"] for r in summary.rows] == ["up to date"] and _stamps(out) == before
+    from scan2cage.report.object_report import write_object_report
+
+    doc = json.loads((out / "objects" / "one" / "result.json").read_text())
+    (tmp_path / "expected").mkdir()
+    assert page.read_text() == write_object_report(tmp_path / "expected", doc).read_text()
+    assert "<h2>Caging sets</h2>" in page.read_text()
+    assert not list((out / "objects" / "one").glob("*.part"))  # no partial page left
+
+
 def _start_batch(folder: Path, out: Path, jobs: int) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "scan2cage", "batch", str(folder), "-o", str(out),

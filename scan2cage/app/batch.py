@@ -231,7 +231,12 @@ def _row(doc: dict[str, Any], name: str, state: str) -> dict[str, Any]:
 
 
 def _stored_row(out_root: Path, name: str, state: str) -> dict[str, Any]:
-    doc = json.loads((out_root / "objects" / name / "result.json").read_text())
+    """The row of a stored result; its page is rebuilt from it (this version's page)."""
+    from scan2cage.report.object_report import write_object_report
+
+    folder = out_root / "objects" / name
+    doc = json.loads((folder / "result.json").read_text())
+    write_object_report(folder, doc)
     return _row(doc, name, state)
 
 

@@ -7,6 +7,7 @@ static page: images are relative links, nothing is loaded from elsewhere.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -244,5 +245,7 @@ def write_object_report(folder: str | Path, doc: dict[str, Any]) -> Path:
             + _sourced("Parameters", doc.get("parameters") or {})
             + _timings(doc) + _warnings(doc) + _files(files))
     path = folder / "report.html"
-    path.write_text(page(f"scan2cage: {doc.get('object', '?')}", body))
+    part = folder / ".report.html.part"  # replaced in one step: never a half-written page
+    part.write_text(page(f"scan2cage: {doc.get('object', '?')}", body))
+    os.replace(part, path)
     return path
