@@ -111,16 +111,22 @@ def test_a_rerun_keeps_finished_results_and_retries_failures(mixed):
     assert summary.exit_code == 1
 
 
+def _batch_of_one(log: Path, tmp_path: Path, name: str):
+    """A folder holding ``log`` as ``name``.mcap, batched once: (folder, out, settings)."""
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    shutil.copy(log, folder / f"{name}.mcap")
+    out = tmp_path / "out"
+    settings = settings_from({"voxel_size": FAST["voxel_size"]})
+    run_batch(folder, out, settings)
+    return folder, out, settings
+
+
 def test_folders_a_log_no_longer_produces_leave_the_report(good_logs, tmp_path, capsys):
     """A scene counted as two objects once and one now: its ``__objectK`` folders go (they
     would stay in the dataset report as results of objects that no longer exist); another
     dataset's results in the same output, and a look-alike name from another log, stay."""
-    folder = tmp_path / "logs"
-    folder.mkdir()
-    shutil.copy(good_logs[0], folder / "scene.mcap")
-    out = tmp_path / "out"
-    settings = settings_from({"voxel_size": FAST["voxel_size"]})
-    run_batch(folder, out, settings)
+    folder, out, settings = _batch_of_one(good_logs[0], tmp_path, "scene")
     objects = out / "objects"
     for k in (1, 2):  # what an earlier count of two would have written
         shutil.copytree(objects / "scene", objects / f"scene__object{k}")
@@ -143,12 +149,7 @@ def test_folders_a_log_no_longer_produces_leave_the_report(good_logs, tmp_path, 
 def test_a_rerun_rebuilds_the_pages_of_results_it_keeps(good_logs, tmp_path):
     """A kept result's page was left as an older version wrote it (the README says the
     pages are rebuilt): now it is rebuilt from result.json, which stays untouched."""
-    folder = tmp_path / "logs"
-    folder.mkdir()
-    shutil.copy(good_logs[1], folder / "one.mcap")
-    out = tmp_path / "out"
-    settings = settings_from({"voxel_size": FAST["voxel_size"]})
-    run_batch(folder, out, settings)
+    folder, out, settings = _batch_of_one(good_logs[1], tmp_path, "one")
     page = out / "objects" / "one" / "report.html"
     page.write_text("<html>an older page</html>")
     before = _stamps(out)

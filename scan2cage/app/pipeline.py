@@ -115,8 +115,7 @@ def _pipeline(log_path: Path, run: RunContext, settings: dict[str, Any]) -> None
         except (Scan2CageError, ValueError) as exc:  # bad or degenerate input, not bugs
             if cfg.space == "3d":
                 raise
-            run.give_up(mark, "_3d_attempt")
-            shutil.rmtree(run.tmp / "cspace", ignore_errors=True)
+            _forget_3d(run, mark)
             run.warn("cage", f"3D caging did not run ({type(exc).__name__}: {exc}); caged in "
                              f"the plane at a height instead")
             attempt = {"outcome": f"did not run ({type(exc).__name__}: {exc})"}
@@ -130,6 +129,13 @@ def _pipeline(log_path: Path, run: RunContext, settings: dict[str, Any]) -> None
     run_stages(run, space_stages(space), space.path)
 
 
+def _forget_3d(run: RunContext, mark: tuple[RunResult, frozenset[str]]) -> None:
+    """Drop what the 3D attempt recorded and wrote (its C-space files, its cage map)."""
+    run.give_up(mark, "_3d_attempt")
+    shutil.rmtree(run.tmp / "cspace", ignore_errors=True)
+    (run.tmp / "cagemap.npz").unlink(missing_ok=True)
+
+
 def _no_3d_cage(spatial: SpatialSpace, run: RunContext,
                 mark: tuple[RunResult, frozenset[str]]) -> dict[str, Any]:
     """3D caging found no caging set for the family: forget its result (its 3D files too),
@@ -141,9 +147,7 @@ def _no_3d_cage(spatial: SpatialSpace, run: RunContext,
                "cells": spatial.family_map.stats.get("cells"),
                "inner_pieces": len(family.inner), "outer_pieces": len(family.outer),
                "time_s": spent}
-    run.give_up(mark, "_3d_attempt")
-    shutil.rmtree(run.tmp / "cspace", ignore_errors=True)
-    (run.tmp / "cagemap.npz").unlink(missing_ok=True)
+    _forget_3d(run, mark)
     run.warn("cage", f"3D caging found no formation of {spatial.cfg.fingers} fingers that cages "
                      f"every shape of the family ({attempt['cells']} cells, "
                      f"{attempt['inner_pieces']} inner / {attempt['outer_pieces']} outer pieces, "
