@@ -5,8 +5,9 @@ declared assumptions, the support plane as the height cut) with the default opti
 which dense depth is on, and checked against the true mesh and table: P⁻ ⊆ truth ⊆ P⁺,
 and for 10 mm ball fingers C⁻ ⊆ truth ⊕ B(r) ⊆ C⁺; C⁻ is not empty (the sparse points
 alone give less than half of it) and the unknown fraction is at most 0.5 (issue 15's
-target; measured 0.412). The same pictures with TF poses off by up to 1 mm / 0.1°
-are refused with a clear message: every ε then exceeds the carving cap.
+target; measured 0.393). The same pictures with TF poses off by up to 1 mm / 0.1°
+(two seeds) give ε of 7–16 mm, above t/2: those rays carve but certify nothing, and the
+bounds still contain the truth.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import pytest
 import trimesh
 from multiview_helpers import Truth, soundness_samples, voxel_of, write_views
 
-from scan2cage.errors import InvalidInput
 from scan2cage.ingest.loader import open_view_log
 from scan2cage.multiview.pipeline import MultiviewOptions, carve, multiview_rays
 from scan2cage.perception.assumptions import SensorAssumptions
@@ -56,14 +56,35 @@ def _assumptions(truth: Truth, noise: PoseNoise) -> SensorAssumptions:
                              pose_error_rotation=noise.rotation_rad)
 
 
+_RUNS: dict[str, tuple] = {}
+
+
+def _run(name: str, folder: Path) -> tuple:
+    """(name, truth, rays, bounds, C-space bounds) of the sample or of a reposed copy
+    (``noisy_<seed>``), computed once per module."""
+    if name not in _RUNS:
+        with open_view_log(SAMPLE) as src:
+            truth = Truth(src.report.ground_truth)
+        noise, log = PoseNoise(), SAMPLE
+        if name.startswith("noisy_"):
+            noise = NOISE
+            log = reposed_log(SAMPLE, folder / f"{name}.mcap", NOISE, int(name.split("_")[1]))
+        rays = multiview_rays(log, assumptions=_assumptions(truth, noise),
+                              options=MultiviewOptions())
+        bounds = carve(rays, z_cut=truth.generation["support_plane_z_m"])
+        _RUNS[name] = (name, truth, rays, bounds,
+                       dilate_volume_bounds(bounds, R, bounds.surface))
+    return _RUNS[name]
+
+
+@pytest.fixture(scope="module", params=["sample", "noisy_4", "noisy_5"])
+def run(request, tmp_path_factory):
+    return _run(request.param, tmp_path_factory.mktemp("mug"))
+
+
 @pytest.fixture(scope="module")
-def run():
-    with open_view_log(SAMPLE) as src:
-        truth = Truth(src.report.ground_truth)
-    rays = multiview_rays(SAMPLE, assumptions=_assumptions(truth, PoseNoise()),
-                          options=MultiviewOptions())
-    bounds = carve(rays, z_cut=truth.generation["support_plane_z_m"])
-    return "sample", truth, rays, bounds, dilate_volume_bounds(bounds, R, bounds.surface)
+def sample(tmp_path_factory):
+    return _run("sample", tmp_path_factory.mktemp("mug"))
 
 
 def _kept_points(rays):
@@ -75,22 +96,30 @@ def _kept_points(rays):
     return np.concatenate(points), np.concatenate(eps)
 
 
-def test_dense_depth_is_on_by_default_and_within_its_eps(run):
-    _, truth, rays, bounds, _ = run
-    report = bounds.stats["multiview"]["dense"]
+def test_dense_depth_is_on_by_default_and_covers_every_view(sample):
+    report = sample[3].stats["multiview"]["dense"]
     assert report is not None and report["pairs_matched"] == report["pairs"] >= 24
     assert len(report["views"]) == 24 and min(v["coverage"] for v in report["views"]) > 0.05
+
+
+def test_dense_pixels_lie_within_their_eps(run):
+    _, truth, rays, bounds, _ = run
+    report = bounds.stats["multiview"]["dense"]
     points, eps = _kept_points(rays)
     assert len(points) == report["pixels_kept"] > 100_000
     assert np.all(truth.distance(points) <= eps + truth.tolerance)
 
 
-def test_unknown_fraction_at_most_half_and_the_bounds_contain_the_truth(run):
+def test_unknown_fraction_at_most_half(sample):
+    # measured: 0.393 (sparse points alone: 0.83; before the midpoint disparity, the
+    # at-most-one-pair-wrong fusion and 8 partners per view: 0.551; with the carving cap at
+    # 0.45·t instead of 2·t: 0.412)
+    assert sample[3].stats["unknown_fraction"] <= 0.5
+
+
+def test_the_bounds_contain_the_truth(run):
     _, truth, _, bounds, _ = run
     z_cut = bounds.stats["z_cut_m"]
-    # measured on the sample: 0.412 (sparse points alone: 0.83; before the midpoint disparity,
-    # the at-most-one-pair-wrong fusion and 8 partners per view: 0.551)
-    assert bounds.stats["unknown_fraction"] <= 0.5
     samples, inside = soundness_samples(truth, bounds.roi, 0.002, seed=5)
     cells, in_grid = voxel_of(bounds.outer.grid, samples)
     assert in_grid.all()
@@ -99,10 +128,13 @@ def test_unknown_fraction_at_most_half_and_the_bounds_contain_the_truth(run):
     assert not np.any(bounds.inner.mask[cells][~inside])
 
 
-def test_ten_millimetre_fingers_have_a_sound_nonempty_c_minus(run):
+def test_ten_millimetre_fingers_have_a_nonempty_c_minus(sample):
+    assert sample[4].inner.mask.sum() > 1000  # measured: 5,959 voxels
+
+
+def test_ten_millimetre_fingers_have_a_sound_c_space(run):
     name, truth, _, bounds, c = run
     z_cut, roi = bounds.stats["z_cut_m"], bounds.roi
-    assert c.inner.mask.sum() > 1000, name  # measured on the sample: 4,166 voxels
     rng = np.random.default_rng(6)
     grid = c.inner.grid
     idx = np.argwhere(c.inner.mask)
@@ -120,24 +152,25 @@ def test_ten_millimetre_fingers_have_a_sound_nonempty_c_minus(run):
     assert in_grid.all() and np.all(c.outer.mask[cells])
 
 
-def test_sparse_points_alone_leave_more_unknown_and_less_c_minus(run):
-    name, _, rays, bounds, c = run
-    if name != "sample":
-        pytest.skip("checked once")
+def test_sparse_points_alone_leave_more_unknown_and_less_c_minus(sample):
+    _, _, rays, bounds, c = sample
     sparse = carve(dataclasses.replace(rays, dense=None), z_cut=bounds.stats["z_cut_m"])
     c_sparse = dilate_volume_bounds(sparse, R, sparse.surface)
     assert c_sparse.inner.mask.sum() < 0.5 * c.inner.mask.sum()
     assert sparse.stats["unknown_fraction"] > bounds.stats["unknown_fraction"] + 0.1
 
 
-def test_noisy_poses_are_refused_with_a_clear_message(tmp_path):
-    """1 mm / 0.1° of declared pose error puts every ray's ε over the cap (0.45 × the 10 mm
-    wall): the log is refused, saying so, never carved into an empty or silent result."""
-    with open_view_log(SAMPLE) as src:
-        truth = Truth(src.report.ground_truth)
-    noisy = reposed_log(SAMPLE, tmp_path / "noisy.mcap", NOISE, 4)
-    with pytest.raises(InvalidInput) as refused:
-        multiview_rays(noisy, assumptions=_assumptions(truth, NOISE), options=MultiviewOptions())
-    message = str(refused.value)
-    assert str(noisy) in message and "none of the" in message
-    assert "'ε above max_carving_noise_m'" in message and "'ε above the cap'" in message
+@pytest.fixture(scope="module", params=["noisy_4", "noisy_5"])
+def noisy(request, tmp_path_factory):
+    return _run(request.param, tmp_path_factory.mktemp("mug"))
+
+
+def test_noisy_poses_carve_with_rays_that_certify_nothing(noisy):
+    """1 mm / 0.1° of declared pose error gives most rays an ε above t/2 (the 10 mm wall):
+    they carve their free segment but certify nothing. The log is carved, not refused (the
+    bounds' soundness: the tests above, on the same runs)."""
+    _, truth, rays, bounds, _ = noisy
+    t = truth.generation["assumptions"]["min_wall_thickness_m"]
+    eps = rays.dense.eps
+    assert len(eps) > 100_000 and np.median(eps) > t / 2  # measured: 369,361; 9.2 mm
+    assert bounds.stats["unknown_fraction"] < 0.9  # measured: 0.825 (nothing carved: 1.0)

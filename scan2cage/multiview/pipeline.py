@@ -10,12 +10,13 @@ carry the reconstruction report under ``"multiview"``.
 The assumptions the carving rests on are the user's, with three values
 derived from the images (and written in the result's ``assumptions``):
 
-* ``range_noise`` = the smallest ε among the points kept: each RayBundle
-  carries every ray's own ε in ``range_noise`` and the carver uses
-  max(``range_noise``, own ε) per ray, so each ray gets exactly its point's
-  ε. Points with ε above ``max_carving_noise_m`` (default 0.45·t, below the
-  t/2 any P⁻ needs) or above the ``carving_noise_quantile`` of all ε are
-  left out;
+* ``range_noise`` = the smallest ε among the points kept (held below t/2):
+  each RayBundle carries every ray's own ε in ``range_noise`` and the carver
+  uses max(``range_noise``, own ε) per ray, so each ray gets exactly its
+  point's ε. A ray with ε ≥ t/2 still carves its free segment but certifies
+  nothing (noisy TF poses give most rays such an ε). Points with ε above
+  ``max_carving_noise_m`` (default 2·t: they carve little) or above the
+  ``carving_noise_quantile`` of all ε are left out;
 * ``pose_error_translation`` = the declared one plus the alignment residual
   (mapping path);
 * ``pose_error_rotation`` = the declared one (plus the alignment residual)
@@ -69,7 +70,7 @@ class MultiviewOptions:
     sfm: SfmOptions = field(default_factory=SfmOptions)
     errors: PointErrorModel = field(default_factory=PointErrorModel)
     see_through_fraction: float = 0.25  # contour filter (module visibility)
-    max_carving_noise_m: float | None = None  # None: 0.45 · min_thickness
+    max_carving_noise_m: float | None = None  # None: 2 · min_thickness
     carving_noise_quantile: float = 0.8  # and drop points with ε above this quantile of ε
     max_grid_side: int = 1024  # longest side of the rays' virtual pinhole grid (module rays)
     #: dense per-view depth (module dense), carved beside the sparse points (on by default:
@@ -156,7 +157,7 @@ def multiview_rays(log_path: str | os.PathLike[str], *, fixed_frame: str | None 
                             reach_m=_carver_reach(a))
         timings["dense_depth"] = time.perf_counter() - t2
         if dense.bundles:
-            least = float(dense.eps.min())
+            least = _floor_noise(dense.eps, a)
             carving = dataclasses.replace(carving, range_noise=min(carving.range_noise, least)
                                           if bundles else least)
     if not bundles and not (dense and dense.bundles):
@@ -219,9 +220,17 @@ def _bounded_points(model: SparseModel, opts: MultiviewOptions, a: SensorAssumpt
     bundles, lateral = ray_bundles(model, points, opts.max_grid_side)
     kept = points.eps[points.usable]
     carving = dataclasses.replace(  # every ray carries its own ε; this is the least of them
-        a, range_noise=float(kept.min()) if len(kept) else 0.0,
+        a, range_noise=_floor_noise(kept, a),
         pose_error_translation=e_t, pose_error_rotation=e_r + lateral)
     return points, carving, bundles
+
+
+def _floor_noise(eps: np.ndarray, a: SensorAssumptions) -> float:
+    """The carver's declared ε: the least ray's ε, kept below t/2 (the assumptions' check).
+    Every ray carries its own ε ≥ this floor, so any smaller floor is as sound."""
+    if not len(eps):
+        return 0.0
+    return min(float(eps.min()), 0.5 * a.min_thickness * (1 - ROUNDING_SLACK))
 
 
 def _carver_reach(a: SensorAssumptions) -> float:
@@ -232,10 +241,10 @@ def _carver_reach(a: SensorAssumptions) -> float:
 
 
 def _noise_cap(opts: MultiviewOptions, a: SensorAssumptions) -> float:
-    """The largest ε a carved ray may have: the option (default 0.45·t), below t/2."""
-    cap = (opts.max_carving_noise_m if opts.max_carving_noise_m is not None
-           else 0.45 * a.min_thickness)
-    return min(cap, 0.5 * a.min_thickness * (1 - ROUNDING_SLACK))
+    """The largest ε a carved ray may have: the option, default 2·t. Above t/2 a ray carves
+    but certifies nothing, so the cap only drops rays that carve little."""
+    return (opts.max_carving_noise_m if opts.max_carving_noise_m is not None
+            else 2 * a.min_thickness)
 
 
 def _report(rays: MultiviewRays) -> dict[str, Any]:
