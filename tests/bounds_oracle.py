@@ -126,13 +126,14 @@ def truth_polygons(caps):
 
 
 def noisy(true_range, eps, rng, max_range):
-    """Ranges with noise clipped to ±eps (half of them at the extremes), NaN for no return."""
+    """Ranges with noise clipped to ±eps (half of them at the extremes), +inf where nothing
+    lies within max_range (REP 117)."""
     n = len(true_range)
     noise = np.clip(rng.normal(0, eps / 2, n), -eps, eps)
     extreme = rng.random(n) < 0.3
     noise[extreme] = eps * rng.choice([-1.0, 1.0], extreme.sum())
     r = true_range + noise
-    r[~np.isfinite(true_range) | (true_range > max_range)] = np.nan
+    r[~np.isfinite(true_range) | (true_range > max_range)] = np.inf
     return r
 
 

@@ -182,6 +182,26 @@ def test_no_return_policy():
     check_sound(on, caps)
 
 
+def test_invalid_readings_never_carve_even_when_no_return_is_free():
+    """REP 117: NaN is an invalid reading (a dropout on a dark surface), only +inf says
+    nothing lies within range_max. With every beam that sees the object a dropout and
+    ``no_return_is_free`` on, P⁺ still holds the object (the old reading carved NaN beams
+    to range_max, straight through it: all of the object was outside P⁺)."""
+    caps = capsules_2d([(0.0, 0.5, 0.0, 0.5, 0.05)])
+    roi = (-0.3, -0.3, 0.3, 0.7)
+    scan = planar_scan(np.zeros(2), caps, n_beams=720, max_range=2.0)
+    hits = np.isfinite(scan.ranges)
+    assert hits.sum() > 20 and np.isinf(scan.ranges[~hits]).all()
+    dropped = PlanarScan(0, "t#0", scan.origin, scan.directions,
+                         np.where(hits, np.nan, scan.ranges), scan.neighbours, scan.max_range)
+    a = SensorAssumptions(voxel_size=0.004, no_return_is_free=True)
+    bounds = planar_bounds([dropped], roi, a)
+    check_sound(bounds, caps)
+    t_in, _ = truth_polygons(caps)
+    _, outer = bound_shapes(bounds)
+    assert outer.contains(t_in.buffer(-1e-4))
+
+
 def test_the_bounds_record_the_height_of_the_scans_plane():
     """stats["scan_plane_z_m"]: the least and greatest scan origin z, which places planar
     answers in the fixed frame (scan_plane_height); none without a scan."""
@@ -311,7 +331,8 @@ def test_contradicting_data_is_reported():
     empty = planar_scan(np.array([0.5, 0.0]), capsules_2d([(9, 9, 9, 9, 0.1)]), n_beams=720,
                         max_range=3.0)
     bogus = PlanarScan(0, "t#9", empty.origin, empty.directions,
-                       np.where(np.isnan(empty.ranges), 2.0, empty.ranges), empty.neighbours, 3.0)
+                       np.where(np.isfinite(empty.ranges), empty.ranges, 2.0),
+                       empty.neighbours, 3.0)
     with pytest.raises(InvalidGeometry, match="contradict"):
         planar_bounds([scan, bogus], ROI, a)
 

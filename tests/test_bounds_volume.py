@@ -130,6 +130,14 @@ def test_no_return_policy_and_pose_error():
     on = volume_bounds([b], roi, dataclasses.replace(coarse, no_return_is_free=True))
     assert on.stats["outer_volume_m3"] < off.stats["outer_volume_m3"]
     check_volume(on, caps, rng, n=50000)
+    # REP 118: NaN pixels are invalid (a dropout), only +inf is "too far": with every pixel on
+    # the capsule a dropout, no_return_is_free carves around it, never through it
+    hits = np.isfinite(b.ranges)
+    assert hits.sum() > 100 and np.isinf(b.ranges[~hits]).all()
+    dropped = dataclasses.replace(b, ranges=np.where(hits, np.nan, b.ranges))
+    blind = volume_bounds([dropped], roi, dataclasses.replace(coarse, no_return_is_free=True))
+    check_volume(blind, caps, rng, n=50000)
+    assert blind.stats["outer_volume_m3"] > on.stats["outer_volume_m3"]
     # the frame was taken 1 cm closer than logged: sound only when the error is declared
     moved = RayBundle(0, "cam#1", b.origin + np.array([0.0, 0.01, 0.0]), b.directions, b.ranges,
                       b.triangles, b.max_range, b.image_shape)

@@ -76,7 +76,7 @@ def test_pose_and_range_limit():
     depth[0, :] = 30.0
     pose = np.array([[0, 0, 1, 1.0], [-1, 0, 0, 2.0], [0, -1, 0, 0.5], [0, 0, 0, 1]])
     bundle = read_depth_image(image(depth, "32FC1"), camera, pose, "/d#0", max_range=10.0)
-    assert np.isnan(bundle.ranges.reshape(H, W)[0]).all()
+    assert np.isposinf(bundle.ranges.reshape(H, W)[0]).all()  # beyond the reach: none within
     centre = np.ravel_multi_index((23, 31), (H, W))  # not the principal point exactly
     ray = np.array([(31 - 31.5) / 300, (23 - 23.5) / 310, 1.0])
     want = pose[:3, :3] @ (ray * 3.0) + pose[:3, 3]

@@ -33,13 +33,15 @@ def pose(translation, rotation):
     return m
 
 
-def test_non_returns_become_nan_and_break_neighbours():
-    ranges = [1.0, np.nan, 2.0, np.inf, -1.0, 0.05, 10.0, 10.5, 3.0, 4.0]
+def test_non_returns_are_inf_or_nan_and_break_neighbours():
+    """REP 117: +inf (nothing within range_max) stays +inf; NaN, -inf, negative, < range_min,
+    = range_max and > range_max are invalid readings, NaN."""
+    ranges = [1.0, np.nan, 2.0, np.inf, -1.0, 0.05, 10.0, 10.5, 3.0, -np.inf]
     scan = read_laserscan(scan_msg(ranges, increment=0.1), np.eye(4), "/scan#4")
     got = scan.ranges
-    assert np.isnan(got[[1, 3, 4, 5, 6, 7]]).all()  # NaN, inf, negative, < min, = max, > max
-    assert got[[0, 2, 8, 9]] == pytest.approx([1.0, 2.0, 3.0, 4.0])
-    assert scan.neighbours.tolist() == [False] * 8 + [True]
+    assert np.isposinf(got[3]) and np.isnan(got[[1, 4, 5, 6, 7, 9]]).all()
+    assert got[[0, 2, 8]] == pytest.approx([1.0, 2.0, 3.0])
+    assert scan.neighbours.tolist() == [False] * 9
     assert scan.stamp_ns == 3_000_000_007 and scan.source == "/scan#4"
     assert scan.max_range == 10.0
 

@@ -175,7 +175,7 @@ def test_carmen_conversion_ingests_all_910_scans(tmp_path):
         beam = theta + np.radians(-90.0 + np.arange(180))
         assert np.allclose(scan.directions, np.stack([np.cos(beam), np.sin(beam)], 1), atol=1e-6)
         no_return = ranges >= 81.83
-        assert np.array_equal(np.isnan(scan.ranges), no_return)
+        assert np.array_equal(np.isposinf(scan.ranges), no_return)  # REP 117's no return
         assert np.allclose(scan.ranges[~no_return], ranges[~no_return], rtol=1e-6)
         assert scan.stamp_ns == round(float(words[188]) * 1e9)
 

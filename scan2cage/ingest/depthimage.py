@@ -1,13 +1,16 @@
 """Depth ``sensor_msgs/Image`` (16UC1 millimetres, 32FC1 metres) + CameraInfo → RayBundle.
 
 Depth is the z coordinate in the optical frame (REP 118), so the range along
-a pixel's unit ray u is depth / u_z. 0, NaN and inf pixels, ranges beyond
-``max_range`` are no return. Every pixel is a ray, with two triangles per grid
-cell, and ``image_shape`` is (H, W) — except pixels whose ray could not be
-undistorted (or points backwards): they are left out, with their triangles,
-``image_shape`` is then None and ``pixels`` says where the others are. ``data``
-must be exactly step·height bytes and the image the size of its CameraInfo:
-anything else is refused, not re-read.
+a pixel's unit ray u is depth / u_z. A 32FC1 +inf pixel (REP 118: too far
+to measure) and a range beyond ``max_range`` are +inf, no return within range:
+only they carve their whole range, under ``no_return_is_free``. 0, NaN and
+-inf pixels are NaN, invalid: they carve nothing (16UC1 has only 0). Every
+pixel is a ray, with two triangles per grid cell, and ``image_shape`` is
+(H, W) — except pixels whose ray could not be undistorted (or points
+backwards): they are left out, with their triangles, ``image_shape`` is then
+None and ``pixels`` says where the others are. ``data`` must be exactly
+step·height bytes and the image the size of its CameraInfo: anything else is
+refused, not re-read.
 
 Example:
     >>> from types import SimpleNamespace as NS
@@ -55,7 +58,8 @@ def image_rows(message: Any, dtype: np.dtype, channels: int = 1) -> np.ndarray:
 
 
 def depth_metres(message: Any) -> np.ndarray:
-    """(H, W) depth in metres from a 16UC1 (mm) or 32FC1 (m) Image; no return = NaN."""
+    """(H, W) depth in metres from a 16UC1 (mm) or 32FC1 (m) Image: +inf (32FC1's "too far")
+    kept, every other pixel without a depth (0, NaN, -inf) NaN."""
     encoding = str(message.encoding)
     if encoding not in DEPTH_ENCODINGS:
         raise UnsupportedMessage(
@@ -64,7 +68,7 @@ def depth_metres(message: Any) -> np.ndarray:
     kind, scale = DEPTH_ENCODINGS[encoding]
     order = ">" if message.is_bigendian else "<"
     depth = image_rows(message, np.dtype(order + kind)).astype(np.float64) * scale
-    return np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
+    return np.where((np.isfinite(depth) & (depth > 0)) | (depth == np.inf), depth, np.nan)
 
 
 def read_depth_image(message: Any, camera: CameraModel, pose: np.ndarray, source: str,
@@ -84,7 +88,7 @@ def read_depth_image(message: Any, camera: CameraModel, pose: np.ndarray, source
     known = np.isfinite(rays).all(axis=1) & (rays[:, 2] > 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         ranges = depth.ravel() / rays[:, 2]
-    ranges[~(ranges <= max_range)] = np.nan
+    ranges[ranges > max_range] = np.inf  # a return beyond the reach: none within it
     triangles = grid_triangles(camera.height, camera.width, known.reshape(depth.shape))
     shape: tuple[int, int] | None = (camera.height, camera.width)
     pixels = None

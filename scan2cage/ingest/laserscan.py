@@ -1,8 +1,11 @@
 """``sensor_msgs/LaserScan`` → PlanarScan in the fixed frame.
 
-A beam has a return when ``range_min <= r < range_max`` and r is finite;
-everything else (NaN, inf, negative, at or beyond range_max — some drivers
-write range_max for "nothing seen") becomes NaN. The scan plane must be
+A beam has a return when ``range_min <= r < range_max`` and r is finite.
+REP 117's +inf ("nothing within range_max") stays +inf: only such a beam
+carves its whole range, and only under ``no_return_is_free``. Everything else
+(NaN, -inf, negative, at or beyond range_max — some drivers write range_max
+for "nothing seen", which REP 117 does not promise) becomes NaN, an invalid
+reading that carves nothing. The scan plane must be
 parallel to the fixed x-y plane within ``max_tilt_rad``; ranges are then
 projected onto that plane (exact for objects that are vertical prisms).
 
@@ -48,15 +51,16 @@ _FLOAT32_ROUNDING = 2.0**-24
 
 
 def valid_ranges(ranges: np.ndarray, range_min: float, range_max: float) -> np.ndarray:
-    """Ranges with every non-return (NaN, inf, < range_min, >= range_max) set to NaN.
+    """Returns kept, +inf kept (REP 117: no return within range_max), every other reading
+    (NaN, -inf, < range_min, >= range_max) set to NaN (invalid).
 
-    >>> valid_ranges(np.array([-1.0, 0.5, np.inf, 10.0]), 0.1, 10.0).tolist()
-    [nan, 0.5, nan, nan]
+    >>> valid_ranges(np.array([-1.0, 0.5, np.inf, 10.0, -np.inf, np.nan]), 0.1, 10.0).tolist()
+    [nan, 0.5, inf, nan, nan, nan]
     """
     r = np.asarray(ranges, dtype=float)
     with np.errstate(invalid="ignore"):
         ok = np.isfinite(r) & (r >= range_min) & (r < range_max)
-    return np.where(ok, r, np.nan)
+    return np.where(ok | (r == np.inf), r, np.nan)
 
 
 def check_angle_span(count: int, angle_min: float, angle_max: float,

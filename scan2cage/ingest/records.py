@@ -29,7 +29,7 @@ class PlanarScan:
     source: str  # "topic#index" of the message, for reports
     origin: np.ndarray  # (2,)
     directions: np.ndarray  # (n, 2) unit vectors
-    ranges: np.ndarray  # (n,), NaN = no return
+    ranges: np.ndarray  # (n,): NaN invalid, +inf no return within max_range (REP 117)
     neighbours: np.ndarray  # (n - 1,) bool
     max_range: float
     range_noise: np.ndarray | None = None  # (n,) per-beam noise bound ε_i; None: the global ε
@@ -52,7 +52,7 @@ class RayBundle:
     source: str
     origin: np.ndarray  # (3,)
     directions: np.ndarray  # (k, 3) unit vectors
-    ranges: np.ndarray  # (k,), NaN = no return
+    ranges: np.ndarray  # (k,): NaN invalid, +inf no return within max_range (REP 117/118)
     triangles: np.ndarray  # (t, 3) int indices into the rays
     max_range: float
     image_shape: tuple[int, int] | None = None  # (H, W) when the rays come from an image grid

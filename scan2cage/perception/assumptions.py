@@ -42,7 +42,8 @@ MEANINGS: dict[str, str] = {
     "neighbour_gap": "neighbouring returns farther apart than this are not one surface (m)",
     "pose_error_translation": "the logged sensor position is within this of the true one (m)",
     "pose_error_rotation": "the logged sensor orientation is within this of the true one (rad)",
-    "no_return_is_free": "a ray without a return proves its whole range free",
+    "no_return_is_free": "a ray without a return within range (+inf, REP 117/118) proves "
+                         "its whole range free; invalid (NaN) readings never carve",
     "surface_continuity": "neighbouring returns closer than the neighbour gap lie on one "
                           "connected surface within the sagitta of radius ρ of their chord "
                           "(finger barriers)",

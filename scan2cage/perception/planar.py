@@ -84,8 +84,8 @@ def _free_lengths(scan: PlanarScan, a: SensorAssumptions) -> np.ndarray:
     eps = _noise(scan, a)
     with np.errstate(invalid="ignore"):
         free = np.where(ret, r - eps - NUMERIC_MARGIN, np.nan)
-        if a.no_return_is_free:
-            free = np.where(ret, free, scan.max_range - eps - NUMERIC_MARGIN)
+        if a.no_return_is_free:  # only REP 117's +inf: NaN is an invalid reading
+            free = np.where(r == np.inf, scan.max_range - eps - NUMERIC_MARGIN, free)
         return np.where(free > 0, free, np.nan)
 
 

@@ -440,7 +440,8 @@ class VolumeCarver:
                     raise InvalidInput(f"{b.source}: no_return_is_free needs the sensor's "
                                        f"finite max range; this frame has none (give "
                                        f"max_range)")
-                free = np.where(~ret & fin, b.max_range - eps - NUMERIC_MARGIN, free)
+                # only +inf (REP 117/118: nothing within range); NaN is an invalid reading
+                free = np.where((r == np.inf) & fin, b.max_range - eps - NUMERIC_MARGIN, free)
             return np.where(free > 0, free, np.nan)
 
     def add(self, b: RayBundle, pose_error: tuple[float, float] | None = None) -> None:
