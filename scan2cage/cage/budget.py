@@ -29,7 +29,7 @@ MAX_ROADMAP_VERTICES = 20_000_000
 RUN_ROADMAP_VERTICES = 300_000
 #: ... by this factor per step, up to this multiple of the derived tolerance
 RUN_WIDEN_STEP = 2**0.5
-RUN_WIDEN_MAX = 4.0
+RUN_WIDEN_MAX = 8.0
 #: Roadmap vertices × fingers solved per second, measured on one core (φ = 2 and 3, pairwise)
 RATE = 2e4
 #: Solves estimated to take longer than this (seconds) are announced with their estimate
