@@ -238,10 +238,15 @@ class PlanarSpace:
         run.record(cspace=cs.stats)
         if self.planar.surface is not None and not cs.stats.get("elements_used"):
             tol = (self.bounds.stats.get("surface") or {}).get("tolerance_m") or {}
-            run.warn("cspace", f"no surface element bars a finger in the slab: an element counts "
-                               f"where its tolerance w is below r = {r:g} m and it stays w "
-                               f"inside the {self.cfg.slice_thickness:g} m slab (the 3D "
-                               f"elements' w: {tol.get('min', 0):.3g}–{tol.get('max', 0):.3g} m)")
+            spread = f"{tol.get('min', 0):.3g}–{tol.get('max', 0):.3g} m"
+            run.warn("cspace", (
+                f"no surface element bars a finger in the slab: an element counts where its "
+                f"tolerance w is below r = {r:g} m and it stays w inside the "
+                f"{self.cfg.slice_thickness:g} m slab (the 3D elements' w: {spread})"
+                if self.path == "slice" else
+                f"no surface element bars a finger: an element counts where its tolerance w "
+                f"is below r = {r:g} m, and the elements' w is {spread} (range noise, the "
+                f"chord's sagitta and the pose error at its range add up to w)"))
         if cs.stats.get("inner_area_cut_to_outer_m2", 0.0) > _CUT_AREA_NOISE * cs.outer.area:
             run.warn("cspace", f"{cs.stats['inner_area_cut_to_outer_m2']:.3g} m² of C⁻ lay "
                                "outside C⁺ and was cut off: the scan contradicts an assumption "

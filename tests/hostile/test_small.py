@@ -178,3 +178,16 @@ def test_a_rosbag2_folder_is_fingerprinted_by_its_files(tmp_path):
     single = tmp_path / "log.mcap"
     single.write_bytes(b"abc")  # a file's hash is its bytes' SHA-256, as before
     assert file_sha256(single) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+
+
+def test_a_2d_log_whose_pose_error_exceeds_the_radius_says_so_without_a_slab(tmp_path):
+    """The key's declared 5 mm / 0.5° of pose error puts every element's w above the 10 mm
+    radius. The warning said "in the slab … the 3D elements' w" for this 2D log."""
+    log = SAMPLE / "key_ring8_posenoise.mcap"
+    out = tmp_path / "run"
+    assert main(["run", str(log), "-o", str(out), "--progress", "none", "--no-audit"]) == 0
+    doc = json.loads((out / "result.json").read_text())
+    lines = [w["message"] for w in doc["warnings"] if w["stage"] == "cspace"]
+    assert len(lines) == 1 and "no surface element bars a finger: " in lines[0], lines
+    assert "slab" not in lines[0] and "3D" not in lines[0]
+    assert doc["cspace"]["elements_used"] == 0 < doc["cspace"]["elements"]
