@@ -16,7 +16,15 @@ from multiview_helpers import Truth, render_log, reposed_log, soundness_samples,
 
 from scan2cage.errors import InvalidInput
 from scan2cage.ingest.loader import open_view_log
-from scan2cage.multiview.dense import DenseOptions, _fuse, _inside, _lr_check, _place, dense_depth
+from scan2cage.multiview.dense import (
+    DenseOptions,
+    _fuse,
+    _inside,
+    _lr_check,
+    _place,
+    _window_range,
+    dense_depth,
+)
 from scan2cage.multiview.pipeline import MultiviewOptions, carve, multiview_rays
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.volume import VolumeCarver
@@ -173,6 +181,21 @@ def test_a_rectified_pixel_is_kept_only_with_all_of_its_neighbourhood():
     expect[1:4, 2:5] = True
     assert kept.tolist() == expect.tolist()
     assert np.array_equal(np.isfinite(_inside(disp, 0)), np.isfinite(disp))
+
+
+def test_window_range_is_the_lowest_and_highest_checked_disparity_of_each_window():
+    rng = np.random.default_rng(2)
+    disp = rng.uniform(10, 40, (9, 11)).astype(np.float32)
+    disp[rng.random(disp.shape) < 0.3] = np.nan
+    lo, hi = _window_range(disp, 5)
+    for y, x in np.ndindex(disp.shape):
+        if np.isnan(disp[y, x]):
+            assert np.isnan(lo[y, x]) and np.isnan(hi[y, x])
+            continue
+        window = disp[max(y - 2, 0):y + 3, max(x - 2, 0):x + 3]  # cut at the border
+        assert lo[y, x] == np.nanmin(window) and hi[y, x] == np.nanmax(window)
+    same = _window_range(disp, 1)
+    assert same[0] is disp and same[1] is disp  # A1: each pixel its own
 
 
 def test_left_right_check():

@@ -22,7 +22,8 @@ import trimesh
 from multiview_helpers import Truth, soundness_samples, voxel_of, write_views
 
 from scan2cage.ingest.loader import open_view_log
-from scan2cage.multiview.pipeline import MultiviewOptions, carve, multiview_rays
+from scan2cage.multiview.dense import DenseOptions, dense_depth
+from scan2cage.multiview.pipeline import MultiviewOptions, _carver_reach, carve, multiview_rays
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.cspace_volume import dilate_volume_bounds
 from scan2cage.synthetic.sensors import PinholeCamera
@@ -174,3 +175,21 @@ def test_noisy_poses_carve_with_rays_that_certify_nothing(noisy):
     eps = rays.dense.eps
     assert len(eps) > 100_000 and np.median(eps) > t / 2  # measured: 369,361; 9.2 mm
     assert bounds.stats["unknown_fraction"] < 0.9  # measured: 0.825 (nothing carved: 1.0)
+
+
+def test_larger_blocks_need_the_window_bound(sample):
+    """SGBM blocks of 9 with min_texture 2 (the fox test's settings: they match far more of
+    the fox's smooth texture) under A1 leave kept pixels beyond their ε on the mug
+    (measured: 21 of 659,019, up to 1.39 ε); with ``window_bound`` (A1w: a match is within
+    Δ of some disparity its window shows) none (measured: 0 of 663,140, largest 0.89 ε)."""
+    _, truth, rays, bounds, _ = sample
+    off = {}
+    for window_bound in (False, True):
+        options = DenseOptions(block_size=9, min_texture=2.0, window_bound=window_bound)
+        dense = dense_depth(rays.model, rays.roi, options, 0.0, 0.0,
+                            bounds.stats["multiview"]["dense"]["max_eps_m"],
+                            reach_m=_carver_reach(rays.declared))
+        points, eps = _kept_points(dataclasses.replace(rays, dense=dense))
+        assert len(points) > 500_000
+        off[window_bound] = int(np.sum(truth.distance(points) > eps + truth.tolerance))
+    assert off[False] > 0 and off[True] == 0

@@ -30,7 +30,11 @@ OPTIONS = MultiviewOptions(
     selection=ViewSelection(max_views=20),  # all 20 photos: more pairs measure each fox pixel
     sfm=SfmOptions(max_image_size=640),  # SIFT on 360×640 copies of the 1080×1920 photos
     errors=PointErrorModel(pixel_sigma=1.0),  # JPEG photos: keypoints good to 3 px
-    max_grid_side=512)
+    max_grid_side=512,
+    # the fox's texture is smooth: blocks of 9 and min_texture 2 match far more of it (fox
+    # coverage median 3.5 % → 10.9 %); blocks above 5 need the window bound to stay within
+    # ε on the mug (tests/test_multiview_dense_mug.py)
+    dense=DenseOptions(block_size=9, min_texture=2.0, window_bound=True))
 
 
 @pytest.fixture(scope="module")
@@ -68,14 +72,16 @@ def test_fox_dense_depth_agrees_with_the_sparse_points(fox):
     """The photos are 360×640 portraits with wide, converging baselines (disparities of
     300–1000 px with aligned principal points: 0.05 % coverage); each rectified image now
     holds its view of the region. No truth here: every dense pixel a usable sparse point of
-    its view projects into must agree with it (|Δr| ≤ both ε; measured: 599 of 599). Issue
-    15's target, 30 % of the fox's pixels in every view, is not met: 67,146 pixels kept in
-    the 20 views; of the fox's pixels (proxy: the convex hull of the usable sparse points
-    more than 0.1 in front of the RANSAC plane of the wall behind it) 0–18.7 % per view,
-    median 3.5 % (SGBM blocks of 9 and min_texture 2: median 10.2 %, up to 77 %, but on
-    the sample mug those settings left 4 pixels up to 1.6 ε off)."""
+    its view projects into must agree with it (|Δr| ≤ both ε). Issue 15's target, 30 % of
+    the fox's pixels in every view, is not met: of the fox's pixels (proxy: the convex hull
+    of the usable sparse points more than 0.1 in front of the RANSAC plane of the wall
+    behind it, :func:`_fox_pixels`) 0–81 % per view, median 10.9 % (blocks of 5 and
+    min_texture 4: 0–18 %, median 3.5 %). Where the rest is lost (furthest stage any pair
+    reached, 166,211 fox pixels of the 20 views): no disparity from SGBM 15,836, left-right
+    check 19,201, rim_px 24,358, measured by one pair only 38,437, pairs disagree 2,661,
+    grazing or a depth region's rim 11,018, kept 42,322."""
     dense = fox.dense
-    assert dense is not None and dense.report["pixels_kept"] > 40_000
+    assert dense is not None and dense.report["pixels_kept"] > 150_000  # measured: 238,309
     assert len(dense.bundles) >= 16
     model, points = fox.model, fox.points
     owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
@@ -85,7 +91,7 @@ def test_fox_dense_depth_agrees_with_the_sparse_points(fox):
         v = sources.index(bundle.source)
         ids = np.unique(owner[model.track_view == v])
         ids = ids[points.usable[ids]]
-        grid = virtual_pinhole(model.views[v].camera, DenseOptions().grid_side)
+        grid = virtual_pinhole(model.views[v].camera, OPTIONS.dense.grid_side)
         assert bundle.image_shape == (grid.height, grid.width)
         inv = np.linalg.inv(model.poses[v])
         local = points.points[ids] @ inv[:3, :3].T + inv[:3, 3]
@@ -100,3 +106,50 @@ def test_fox_dense_depth_agrees_with_the_sparse_points(fox):
         assert np.all(gap <= e[ok] + points.eps[ids][ok]), bundle.source
         checked += int(ok.sum())
     assert checked >= 20
+
+
+def _fox_pixels(fox, grid_side: int) -> dict[str, np.ndarray]:
+    """Per view (source): its grid pixels inside the projected convex hull of the usable sparse
+    points more than 0.1 in front of the wall (RANSAC plane, 0.05 inliers, seeded)."""
+    import cv2
+
+    model, pts = fox.model, fox.points
+    x = pts.points[pts.usable]
+    x = x[np.all((x >= ROI[:3]) & (x <= ROI[3:]), axis=1)]
+    rng = np.random.default_rng(0)
+    best = (0, None)
+    for _ in range(2000):
+        a, b, c = x[rng.choice(len(x), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        if np.linalg.norm(n) < 1e-12:
+            continue
+        n /= np.linalg.norm(n)
+        count = int(np.sum(np.abs((x - a) @ n) < 0.05))
+        if count > best[0]:
+            best = (count, (n, a))
+    n, a = best[1]
+    if np.median((model.poses[:, :3, 3] - a) @ n) < 0:  # the cameras' side is in front
+        n = -n
+    front = x[(x - a) @ n > 0.1]
+    out = {}
+    for v, view in enumerate(model.views):
+        grid = virtual_pinhole(view.camera, grid_side)
+        inv = np.linalg.inv(model.poses[v])
+        local = front @ inv[:3, :3].T + inv[:3, 3]
+        uv = (local[:, :2] / local[:, 2:]) * np.diag(grid.k)[:2] + grid.k[:2, 2]
+        mask = np.zeros((grid.height, grid.width), np.uint8)
+        cv2.fillConvexPoly(mask, np.round(cv2.convexHull(uv.astype(np.float32))).astype(
+            np.int32), 1)
+        out[view.source] = mask.ravel() > 0
+    return out
+
+
+def test_fox_dense_depth_covers_a_tenth_of_the_fox_in_the_median_view(fox):
+    """Issue 15 asks for 30 % in every view; measured with the fox test's settings: 0 % (view
+    12, two pairs matched), median 10.9 %, up to 81 % (blocks of 5 and min_texture 4:
+    median 3.5 %, up to 18 %)."""
+    fox_pixels = _fox_pixels(fox, OPTIONS.dense.grid_side)
+    kept = {b.source: np.isfinite(b.ranges) for b in fox.dense.bundles}
+    coverage = [kept[s][m].mean() if s in kept else 0.0 for s, m in fox_pixels.items()]
+    assert len(coverage) == 20 and min(m.sum() for m in fox_pixels.values()) > 1000
+    assert np.median(coverage) > 0.09 and max(coverage) > 0.6

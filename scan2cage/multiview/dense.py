@@ -30,7 +30,9 @@ Steps, for the views registered in a :class:`~scan2cage.multiview.sfm.SparseMode
 5. *ε per pixel*, exactly as for a sparse point
    (:func:`~scan2cage.multiview.uncertainty.pair_bounds`): the stated
    assumptions are that a checked match is within Δ = ``disparity_error_px`` of the
-   true disparity at its rectified pixel and that the true disparity inside the cell of
+   true disparity at its rectified pixel (with ``window_bound``: the true disparity is
+   within Δ of some checked disparity in the pixel's SGBM window, whose lowest and highest
+   then stand for the pixel's) and that the true disparity inside the cell of
    four pixels lies between its values at the corners; so the true match is within
    Δ + (spread of the four)/2 rectified pixels of the midpoint, i.e. within that many
    times 1/f (f: rectified focal length, the largest angle per pixel of a pinhole) of
@@ -130,6 +132,12 @@ class DenseOptions:
     #: at a grazing angle, passing both checks), and so are pixels on the rim of a depth
     #: region (a neighbour missing: no surface to judge; seen: rim pixels ε off)
     max_incidence_deg: float = 85.0
+    #: widen each checked disparity to the range of the checked disparities in its SGBM
+    #: window (assumption A1w instead of A1: block matching may return the disparity of any
+    #: point its window shows; docs/design.md, 'Dense depth ε'). Needed for blocks above 5: on
+    #: the sample mug, blocks of 9 with min_texture 2 left 21 kept pixels up to 1.39 ε off
+    #: without it and none with it (largest 0.89 ε), at about twice the ε
+    window_bound: bool = False
     num_threads: int | None = None  # pairs matched at once; None: every CPU
 
     def __post_init__(self) -> None:
@@ -181,8 +189,10 @@ class _Side:
 def dense_assumptions(options: DenseOptions) -> list[str]:
     """The assumptions every dense pixel's ε rests on, as the report states them (module
     docstring, steps 5 and 6; docs/design.md, 'Dense depth ε')."""
-    return [f"a match that passed the checks is within {options.disparity_error_px:g} px of "
-            f"the true disparity at its rectified pixel",
+    where = ("of a checked disparity in its SGBM window" if options.window_bound
+             else "of the true disparity at its rectified pixel")
+    return [f"a match that passed the checks is within {options.disparity_error_px:g} px "
+            + where,
             "inside a cell of four rectified pixels the true disparity lies between its "
             "values at the corners",
             f"of the ≥ {options.min_pairs} pairs that measured a pixel, at most one breaks "
@@ -532,10 +542,12 @@ def _match_pair(model: SparseModel, pair: tuple[int, int], grids: dict[int, Came
     disp_l, disp_r = _inside(disp_l, o.rim_px), _inside(disp_r, o.rim_px)
     clock["checks"], tick = time.thread_time() - tick, time.thread_time()
     sides = []
+    window = o.block_size if o.window_bound else 1
     for view, r, p, disp in ((a, r1, p1, disp_l), (b, r2, p2, disp_r)):
         other = b if view == a else a
         g = outputs[view]
-        rng, eps = _depth_on_grid(g, r, p, disp, vertical, mirror, f, baseline, offset,
+        rng, eps = _depth_on_grid(g, r, p, _window_range(disp, window), vertical, mirror,
+                                  f, baseline, offset,
                                   model.poses[view], model.poses[other][:3, 3], o, e_t, e_r)
         sides.append(_Side(view, g, rng, eps))
     clock["grid"] = time.thread_time() - tick
@@ -716,13 +728,27 @@ def _inside(disp: np.ndarray, margin: int) -> np.ndarray:
     return np.where(whole, disp, np.nan)
 
 
-def _depth_on_grid(grid: CameraModel, r: np.ndarray, p: np.ndarray, disp: np.ndarray,
+def _window_range(disp: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """The lowest and highest checked disparity in each checked pixel's ``window``² square
+    (NaN where ``disp`` is): the disparities its SGBM window shows."""
+    if window <= 1:
+        return disp, disp
+    finite = np.isfinite(disp)
+    kernel = np.ones((window, window), np.uint8)
+    lo = cv2.erode(np.where(finite, disp, np.inf).astype(np.float32), kernel)
+    hi = cv2.dilate(np.where(finite, disp, -np.inf).astype(np.float32), kernel)
+    return np.where(finite, lo, np.nan), np.where(finite, hi, np.nan)
+
+
+def _depth_on_grid(grid: CameraModel, r: np.ndarray, p: np.ndarray,
+                   disp: tuple[np.ndarray, np.ndarray],
                    vertical: bool, mirror: bool, f: float, baseline: float, offset: float,
                    pose: np.ndarray, partner: np.ndarray, o: DenseOptions, e_t: float,
                    e_r: float
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Range along each output grid pixel's ray and its ε (NaN: none) from a rectified
-    disparity map (``r``, ``p``: the rectifying rotation and projection)."""
+    disparity map given as its lowest and highest value per pixel (:func:`_window_range`;
+    ``r``, ``p``: the rectifying rotation and projection)."""
     rays = _grid_rays(grid)
     rect = _rotate(rays, r)  # in the rectified frame
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -730,14 +756,16 @@ def _depth_on_grid(grid: CameraModel, r: np.ndarray, p: np.ndarray, disp: np.nda
         y = p[1, 1] * rect[:, 1] / rect[:, 2] + p[1, 2]
     if vertical:
         x, y = y, x
-    h, w = disp.shape
+    d_lo, d_hi = disp
+    h, w = d_lo.shape
     if mirror:
         x = (w - 1) - x
     x0, y0 = np.floor(x), np.floor(y)
     ok = (rect[:, 2] > 0) & (x0 >= 0) & (x0 < w - 1) & (y0 >= 0) & (y0 < h - 1)
     i, j = y0[ok].astype(np.int64), x0[ok].astype(np.int64)
-    q = np.stack([disp[i, j], disp[i, j + 1], disp[i + 1, j], disp[i + 1, j + 1]])
-    lo, hi = q.min(axis=0), q.max(axis=0)  # NaN if any of the four is missing
+    corners = ((i, j), (i, j + 1), (i + 1, j), (i + 1, j + 1))
+    lo = np.stack([d_lo[c] for c in corners]).min(axis=0)  # NaN if any of the four is missing
+    hi = np.stack([d_hi[c] for c in corners]).max(axis=0)
     # the true disparity at (x, y) lies in [lo − Δ, hi + Δ] (docs/design.md, 'Dense depth ε')
     err = o.disparity_error_px + (hi - lo) / 2
     blend = (lo + hi) / 2 - offset  # the disparity f·B/depth
