@@ -177,19 +177,17 @@ def test_noisy_poses_carve_with_rays_that_certify_nothing(noisy):
     assert bounds.stats["unknown_fraction"] < 0.9  # measured: 0.825 (nothing carved: 1.0)
 
 
-def test_larger_blocks_need_the_window_bound(sample):
+def test_larger_blocks_stay_within_eps_under_the_window_bound(sample):
     """SGBM blocks of 9 with min_texture 2 (the fox test's settings: they match far more of
-    the fox's smooth texture) under A1 leave kept pixels beyond their ε on the mug
-    (measured: 21 of 659,019, up to 1.39 ε); with ``window_bound`` (A1w: a match is within
-    Δ of some disparity its window shows) none (measured: 0 of 663,140, largest 0.89 ε)."""
+    the fox's smooth texture) with ``window_bound`` (A1w: a match is within Δ of some
+    disparity its window shows): no kept pixel beyond its ε on the mug (measured: 0 of
+    663,140, largest 0.89 ε). Under A1 alone the same blocks left 21 of 659,019 up to 1.39 ε
+    off (docs/design.md, 'Dense depth ε'; not rerun here: 40 s)."""
     _, truth, rays, bounds, _ = sample
-    off = {}
-    for window_bound in (False, True):
-        options = DenseOptions(block_size=9, min_texture=2.0, window_bound=window_bound)
-        dense = dense_depth(rays.model, rays.roi, options, 0.0, 0.0,
-                            bounds.stats["multiview"]["dense"]["max_eps_m"],
-                            reach_m=_carver_reach(rays.declared))
-        points, eps = _kept_points(dataclasses.replace(rays, dense=dense))
-        assert len(points) > 500_000
-        off[window_bound] = int(np.sum(truth.distance(points) > eps + truth.tolerance))
-    assert off[False] > 0 and off[True] == 0
+    options = DenseOptions(block_size=9, min_texture=2.0, window_bound=True)
+    dense = dense_depth(rays.model, rays.roi, options, 0.0, 0.0,
+                        bounds.stats["multiview"]["dense"]["max_eps_m"],
+                        reach_m=_carver_reach(rays.declared))
+    points, eps = _kept_points(dataclasses.replace(rays, dense=dense))
+    assert len(points) > 500_000
+    assert np.all(truth.distance(points) <= eps + truth.tolerance)
