@@ -282,3 +282,19 @@ def test_carver_collects_elements_near_the_roi():
     assert plain.bounds().surface is None
     with pytest.raises(InvalidInput, match="surface_reach"):
         VolumeCarver(roi, A, surface_reach=-1.0)
+
+
+def test_rays_without_a_return_within_range_are_not_points():
+    """+inf (REP 117/118: nothing within range) is no return, even in a frame whose reach is
+    unbounded (a depth image's max_range defaults to inf): it was taken for a return at
+    infinity, whose pose margin made every element's tolerance infinite (the sample's 32FC1
+    dumbbell lost all 17,800 elements)."""
+    frame = dataclasses.replace(camera((0.35, -0.2, 0.1)), max_range=math.inf)
+    a = dataclasses.replace(A, pose_error_rotation=0.001)
+    missed = ~np.isfinite(frame.ranges)
+    assert missed.any() and np.isposinf(frame.ranges[missed]).all()
+    with_inf = volume_surface(frame, a)
+    with_nan = volume_surface(dataclasses.replace(frame, ranges=np.where(missed, np.nan,
+                                                                         frame.ranges)), a)
+    assert len(with_inf) == len(with_nan) > 100 and np.isfinite(with_inf.tolerance).all()
+    assert np.array_equal(with_inf.tolerance, with_nan.tolerance)

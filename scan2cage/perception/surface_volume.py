@@ -187,8 +187,10 @@ def _ray_pass(o, u, r, eps, max_range, lo, hi):
     far = 0.0
     for i in range(k):
         ri = r[i]
-        if not (ri > 0 and ri <= max_range and math.isfinite(eps[i]) and math.isfinite(u[i, 0])
-                and math.isfinite(u[i, 1]) and math.isfinite(u[i, 2])):
+        # +inf (no return within range, REP 117/118) fails isfinite even when max_range is inf
+        if not (math.isfinite(ri) and ri > 0 and ri <= max_range and math.isfinite(eps[i])
+                and math.isfinite(u[i, 0]) and math.isfinite(u[i, 1])
+                and math.isfinite(u[i, 2])):
             continue
         far = max(far, ri + eps[i])
         inside = True
