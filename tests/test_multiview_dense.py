@@ -290,3 +290,54 @@ def test_rectified_images_hold_the_region_of_converging_wide_baseline_portraits(
         x[name] = u
     d = x["a"] - x["b"] if shift < 0 else x["b"] - x["a"]  # oriented: a left
     assert np.allclose(d, f * baseline / za[2] + offset, atol=1e-6)
+
+
+def test_a_region_reaching_behind_both_rectified_cameras_still_places_the_pair():
+    """A pair moving mostly towards the region (6 m and 4.2 m from it, 10° apart) with a
+    region 5 m wide (as the fox's, grown by the carver's reach): corners of the region and of
+    the images lie behind the rectified cameras, so their bounding boxes say nothing; the
+    window is then what the view's rays that meet the region cover, and a figurine in the
+    middle lands inside both rectified images (the old code skipped the pair as 'region of
+    interest outside a view of the pair': view 12 of the fox lost 4 of its 6 pairs so)."""
+    import cv2
+
+    from scan2cage.ingest.camera import CameraModel
+
+    k = np.array([[458.0, 0, 179.5], [0, 458.0, 319.5], [0, 0, 1]])
+    cam = CameraModel(360, 640, k, "none")
+
+    def looking_at_the_origin(centre):
+        z = -centre / np.linalg.norm(centre)
+        x = np.cross([0.0, 1.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = np.stack([x, np.cross(z, x), z], axis=1), centre
+        return pose
+
+    a = math.radians(10.0)
+    pa = looking_at_the_origin(np.array([0.0, 0.0, -6.0]))
+    pb = looking_at_the_origin(4.2 * np.array([math.sin(a), 0.0, -math.cos(a)]))
+    rel = np.linalg.inv(pb) @ pa
+    r1, r2, p1, p2, *_ = cv2.stereoRectify(k, np.zeros(5), k, np.zeros(5), (360, 640),
+                                           rel[:3, :3], rel[:3, 3:].copy(),
+                                           flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1)
+    assert abs(p2[0, 3]) > abs(p2[1, 3])  # a horizontal baseline
+    shift = p2[0, 3]
+    crop = (-2.5, -2.5, -2.5, 2.5, 2.5, 2.5)
+    corners = np.array([[x, y, z] for x in crop[0::3] for y in crop[1::3] for z in crop[2::3]])
+    for pose, r in ((pa, r1), (pb, r2)):  # why the corners' bounding box fails
+        inv = np.linalg.inv(pose)
+        assert np.any((r @ (inv[:3, :3] @ corners.T + inv[:3, 3:]))[2] < 0)
+    placed = _place(cam, cam, k, np.zeros(5), k, np.zeros(5), r1, r2, pa, pb, crop, False,
+                    shift < 0, abs(shift) / p1[0, 0], 3.0, 7.0, DenseOptions())
+    assert not isinstance(placed, str), placed
+    q1, q2, (w, h), f, _ = placed
+    points = np.random.default_rng(2).uniform(-0.4, 0.4, (300, 3))
+    for pose, r, p in ((pa, r1, q1), (pb, r2, q2)):
+        inv = np.linalg.inv(pose)
+        seen = inv[:3, :3] @ points.T + inv[:3, 3:]
+        u0, v0 = k[0, 0] * seen[0] / seen[2] + k[0, 2], k[1, 1] * seen[1] / seen[2] + k[1, 2]
+        assert np.all((u0 >= 0) & (u0 < 360) & (v0 >= 0) & (v0 < 640))  # in the photo
+        local = r @ seen
+        u, v = p[0, 0] * local[0] / local[2] + p[0, 2], p[1, 1] * local[1] / local[2] + p[1, 2]
+        assert np.all((local[2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h))

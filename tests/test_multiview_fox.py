@@ -75,14 +75,15 @@ def test_fox_dense_depth_agrees_with_the_sparse_points(fox):
     its view projects into must agree with it (|Δr| ≤ both ε). Issue 15's target, 30 % of
     the fox's pixels in every view, is not met: of the fox's pixels (proxy: the convex hull
     of the usable sparse points more than 0.1 in front of the RANSAC plane of the wall
-    behind it, :func:`_fox_pixels`) 0–81 % per view, median 10.9 % (blocks of 5 and
+    behind it, :func:`_fox_pixels`) 2.2–81 % per view, median 10.9 % (blocks of 5 and
     min_texture 4: 0–18 %, median 3.5 %). Where the rest is lost (furthest stage any pair
-    reached, 166,211 fox pixels of the 20 views): no disparity from SGBM 15,836, left-right
-    check 19,201, rim_px 24,358, measured by one pair only 38,437, pairs disagree 2,661,
-    grazing or a depth region's rim 11,018, kept 42,322."""
+    reached, 166,211 fox pixels of the 20 views): no disparity from SGBM 12,971, left-right
+    check 20,019, rim_px 25,017, measured by one pair only 38,662, pairs disagree 2,703,
+    grazing or a depth region's rim 11,334, kept 42,583."""
     dense = fox.dense
-    assert dense is not None and dense.report["pixels_kept"] > 150_000  # measured: 238,309
+    assert dense is not None and dense.report["pixels_kept"] > 150_000  # measured: 239,927
     assert len(dense.bundles) >= 16
+    assert dense.report["skipped"] == {}  # all 74 pairs matched
     model, points = fox.model, fox.points
     owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
     sources = [v.source for v in model.views]
@@ -145,11 +146,13 @@ def _fox_pixels(fox, grid_side: int) -> dict[str, np.ndarray]:
 
 
 def test_fox_dense_depth_covers_a_tenth_of_the_fox_in_the_median_view(fox):
-    """Issue 15 asks for 30 % in every view; measured with the fox test's settings: 0 % (view
-    12, two pairs matched), median 10.9 %, up to 81 % (blocks of 5 and min_texture 4:
-    median 3.5 %, up to 18 %)."""
+    """Issue 15 asks for 30 % in every view; measured with the fox test's settings: 2.2 %
+    (view 17), median 10.9 %, up to 81 % (blocks of 5 and min_texture 4: median 3.5 %, up to
+    18 %). View 12 had 0 % while 4 of its 6 pairs were skipped as 'region of interest outside
+    a view of the pair' (corners of the grown region behind both rectified cameras); now 2.8 %."""
     fox_pixels = _fox_pixels(fox, OPTIONS.dense.grid_side)
     kept = {b.source: np.isfinite(b.ranges) for b in fox.dense.bundles}
     coverage = [kept[s][m].mean() if s in kept else 0.0 for s, m in fox_pixels.items()]
     assert len(coverage) == 20 and min(m.sum() for m in fox_pixels.values()) > 1000
     assert np.median(coverage) > 0.09 and max(coverage) > 0.6
+    assert min(coverage) > 0.015  # every view: no pair skipped for its region

@@ -83,6 +83,10 @@ from scan2cage.multiview.uncertainty import pair_bounds
 __all__ = ["DenseDepth", "DenseOptions", "dense_assumptions", "dense_depth", "grid_triangles"]
 
 _DISTORTIONS = ("plumb_bob", "rational_polynomial", "", "none")
+_BOX_STEP_PX = 8  # lattice step of the rays that bound a view's window (:func:`_seen_box`)
+#: rays further than this from a pair's rectified axis are not matched: the rectified image
+#: would grow as tan of it (a forward-moving pair's epipole lies inside its images)
+_MAX_RECTIFIED_DEG = 70.0
 
 
 @dataclass(frozen=True)
@@ -607,7 +611,10 @@ def _place(ga: CameraModel, gb: CameraModel, ka: np.ndarray, da: np.ndarray, kb:
 def _seen_box(g: CameraModel, k: np.ndarray, d: np.ndarray, r: np.ndarray, pose: np.ndarray,
               crop: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray] | None:
     """The bounding box, in normalised rectified coordinates (x/z, y/z), of the view's image
-    (its border) and of ``crop`` (its corners, when all are in front); None when they miss."""
+    (its border) and of ``crop`` (its corners, when all are in front); when they miss (a
+    corner of both behind the rectified camera: a large region, or a converging pair whose
+    epipole is near the images), that of the view's rays that meet ``crop``
+    (:func:`_rays_box`); None when there are none."""
     n = 32
     u = np.linspace(-0.5, g.width - 0.5, n)
     v = np.linspace(-0.5, g.height - 0.5, n)
@@ -626,6 +633,50 @@ def _seen_box(g: CameraModel, k: np.ndarray, d: np.ndarray, r: np.ndarray, pose:
             q = pts[:, :2] / pts[:, 2:]
             lo, hi = np.maximum(lo, q.min(axis=0)), np.minimum(hi, q.max(axis=0))
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        return _rays_box(g, k, d, r, pose, crop)
+    return lo, hi
+
+
+def _rays_box(g: CameraModel, k: np.ndarray, d: np.ndarray, r: np.ndarray, pose: np.ndarray,
+              crop: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The bounding box, in normalised rectified coordinates (x/z, y/z), of the view's rays that
+    meet ``crop`` and lie within ``_MAX_RECTIFIED_DEG`` of the rectified axis (rays further out
+    need a rectified image too wide to hold); None when there are none.
+
+    The rays are those of a lattice of the view's pixels every ``_BOX_STEP_PX`` and of its
+    border, and the box grows by the largest gap between neighbouring rays (so that it holds
+    the pixels between them too; a sliver thinner than the lattice may be missed: a window
+    smaller than needed loses pixels, never soundness).
+    """
+    u = np.unique(np.append(np.arange(-0.5, g.width - 0.5, _BOX_STEP_PX), g.width - 0.5))
+    v = np.unique(np.append(np.arange(-0.5, g.height - 0.5, _BOX_STEP_PX), g.height - 0.5))
+    uu, vv = np.meshgrid(u, v)
+    xy = cv2.undistortPoints(np.stack([uu, vv], -1).reshape(-1, 1, 2), k, d).reshape(-1, 2)
+    rays = np.column_stack([xy, np.ones(len(xy))])
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    world = rays @ pose[:3, :3].T
+    lo_c, hi_c = np.asarray(crop[:3], float), np.asarray(crop[3:], float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo_c - pose[:3, 3]) / world
+        t2 = (hi_c - pose[:3, 3]) / world
+    inside = (pose[:3, 3] >= lo_c) & (pose[:3, 3] <= hi_c)
+    flat = world == 0  # a ray parallel to a pair of faces: between them or never
+    t_in = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=1)
+    t_out = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=1)
+    rect = rays @ r.T
+    keep = (t_out >= np.maximum(t_in, 0.0)) & (rect[:, 2] >= math.cos(math.radians(
+        _MAX_RECTIFIED_DEG)))
+    q = np.full((len(rect), 2), np.nan)
+    q[keep] = rect[keep, :2] / rect[keep, 2:]
+    if not keep.any():
+        return None
+    q = q.reshape(len(v), len(u), 2)
+    gap = np.nanmax(np.concatenate([
+        np.abs(q[:, 1:] - q[:, :-1]).reshape(-1, 2), np.abs(q[1:] - q[:-1]).reshape(-1, 2)]),
+        axis=0)
+    gap = np.where(np.isfinite(gap), gap, 0.0)
+    lo, hi = np.nanmin(q, axis=(0, 1)) - gap, np.nanmax(q, axis=(0, 1)) + gap
+    if not np.all(hi > lo):
         return None
     return lo, hi
 
