@@ -331,7 +331,7 @@ def test_a_region_reaching_behind_both_rectified_cameras_still_places_the_pair()
     placed = _place(cam, cam, k, np.zeros(5), k, np.zeros(5), r1, r2, pa, pb, crop, False,
                     shift < 0, abs(shift) / p1[0, 0], 3.0, 7.0, DenseOptions())
     assert not isinstance(placed, str), placed
-    q1, q2, (w, h), f, _ = placed
+    q1, q2, (w, h), _, _ = placed
     points = np.random.default_rng(2).uniform(-0.4, 0.4, (300, 3))
     for pose, r, p in ((pa, r1, q1), (pb, r2, q2)):
         inv = np.linalg.inv(pose)
