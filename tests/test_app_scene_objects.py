@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 import pytest
 import trimesh
 
@@ -59,6 +60,14 @@ def _returns(path: Path) -> np.ndarray:
     return np.concatenate(clouds)
 
 
+def _distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    """Distance of each point to the mesh's surface (Open3D: trimesh's is 20× slower)."""
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+
+
 def _in_outer(bounds, points: np.ndarray) -> np.ndarray:
     g = bounds.outer.grid
     idx = np.floor((points - g.origin) / g.cell).astype(int)
@@ -77,7 +86,7 @@ def test_each_object_is_bounded_in_its_own_roi_holding_its_returns_only(scene):
     assumptions = resolve_config(settings_from({}), facts).assumptions
     hits = _returns(scene)
     # each return belongs to the body it lies on (the table's returns to none)
-    near = np.stack([np.abs(trimesh.proximity.signed_distance(b, hits)) for b in bodies])
+    near = np.stack([_distance(b, hits) for b in bodies])
     owner = np.where(near.min(axis=0) < 0.003, near.argmin(axis=0), -1)
     assert (owner == 0).sum() > 500 and (owner == 1).sum() > 200
     for k, body in enumerate(bodies):
