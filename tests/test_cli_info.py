@@ -193,3 +193,22 @@ def test_the_object_on_a_synthetic_table_is_found(capsys):
     lo, hi = np.array(mug["roi"][:3]), np.array(mug["roi"][3:])
     above = mesh.vertices[mesh.vertices[:, 2] > found["z_cut_m"]]
     assert np.all((above >= lo) & (above <= hi))
+
+
+def test_rays_without_a_return_are_counted_as_rep_117_reads_them(capsys):
+    """+inf readings (nothing within range_max) and invalid ones (NaN, -inf, out of
+    [range_min, range_max)) counted apart, against the mcap reader's own decoding: they
+    decide whether --no-return-is-free carves anything."""
+    doc = _info(capsys, STAR)
+    beyond = invalid = 0
+    for _, _, _, msg in _decoded(STAR, ["/scan"]):
+        r = np.asarray(msg.ranges, dtype=float)
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(r) & (r >= msg.range_min) & (r < msg.range_max)
+        beyond += int(np.isposinf(r).sum())
+        invalid += int((~valid & ~np.isposinf(r)).sum())
+    assert beyond > 0 and invalid > 0  # the synthetic laser writes both
+    assert doc["returns"]["no_return_within_range"] == beyond
+    assert doc["returns"]["invalid_readings"] == invalid
+    assert main(["info", str(STAR)]) == 0
+    assert f"rays without a return: {beyond} with none within range" in capsys.readouterr().out

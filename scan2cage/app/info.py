@@ -160,13 +160,15 @@ def _returns(path: str | os.PathLike[str], fixed_frame: str | None,
              topics: Sequence[str] | None, max_range: float) -> dict[str, Any]:
     """Extent of the returns in the fixed frame, and the suggested ROI and neighbour gap."""
     low = high = None
-    count = 0
+    count = beyond = invalid = 0
     spacings = []
     sample: list[np.ndarray] = []
     with open_range_log(path, fixed_frame, topics, max_range=max_range) as src:
         for record in src.records():
             points, gaps = _points_and_spacings(record)
             spacings.append(gaps)
+            beyond += int(np.isposinf(record.ranges).sum())
+            invalid += int(np.isnan(record.ranges).sum())
             if len(points) and points.shape[1] == 3:
                 sample.append(points[:: max(1, len(points) // _SAMPLE_PER_FRAME)])
             if len(points):
@@ -179,6 +181,7 @@ def _returns(path: str | os.PathLike[str], fixed_frame: str | None,
         "dimension": report.dimension, "fixed_frame": report.fixed_frame,
         "topics": report.topics, "messages_used": sum(report.used.values()),
         "messages_skipped": dict(report.skipped), "count": count,
+        "no_return_within_range": beyond, "invalid_readings": invalid,
     }
     if low is None:
         out["error"] = "no return in the messages used (every range is a miss)"
@@ -239,6 +242,9 @@ def format_info(doc: dict[str, Any]) -> str:
         lines.append(f"returns: {r['count']} in {r['dimension']}D, fixed frame "
                      f"{r['fixed_frame']}, from {r['messages_used']} messages")
         lines.append(f"  extent: min {_numbers(r['min'])}  max {_numbers(r['max'])} m")
+        lines.append(f"  rays without a return: {r['no_return_within_range']} with none within "
+                     f"range (+inf; they carve only with --no-return-is-free), "
+                     f"{r['invalid_readings']} invalid (NaN, -inf, out of range; never carve)")
         lines.append(f"  suggested --roi={_numbers(r['suggested_roi'])}  "
                      f"(the returns' box + {r['roi_margin_m']:.3g} m)")
         if r["suggested_neighbour_gap_m"] is not None:
