@@ -786,8 +786,9 @@ def _window_range(disp: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray
         return disp, disp
     finite = np.isfinite(disp)
     kernel = np.ones((window, window), np.uint8)
-    lo = cv2.erode(np.where(finite, disp, np.inf).astype(np.float32), kernel)
-    hi = cv2.dilate(np.where(finite, disp, -np.inf).astype(np.float32), kernel)
+    # in float64, as the disparities are: a float32 copy could round a bound inwards
+    lo = cv2.erode(np.where(finite, disp, np.inf).astype(np.float64), kernel)
+    hi = cv2.dilate(np.where(finite, disp, -np.inf).astype(np.float64), kernel)
     return np.where(finite, lo, np.nan), np.where(finite, hi, np.nan)
 
 
