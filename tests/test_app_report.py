@@ -187,6 +187,7 @@ def test_the_object_page_states_the_finger_radius_and_the_dense_depth(tmp_path):
     assert "2 fingers of radius 0.01 m (spheres" in text and "point fingers" not in text
     assert "21.5 % / 25.2 % / 28.2 %" in text and "460,471" in text and "74,147" in text
     assert "1.90 mm" in text and "0.412" in text
-    assert all(a in text for a in stated) and "at most one breaks the 1 px bound" in text
+    bound = f"at most one breaks the {DenseOptions().disparity_error_px:g} px bound"
+    assert all(a in text for a in stated) and bound in text
     point = write_object_report(tmp_path, {**doc, "finger_radius": {"value_m": 0.0}})
     assert "2 point fingers" in point.read_text()

@@ -125,8 +125,11 @@ class DenseOptions:
     #: that failed the checks (and a 1-pixel margin removed every one of them)
     rim_px: int = 1
     #: the assumption the per-pixel ε rests on: a match that passed the checks is within
-    #: this many rectified pixels of the true one
-    disparity_error_px: float = 1.0
+    #: this many rectified pixels of the true one. 1 px held on the sample mug but not on
+    #: other layouts of the same scene (48 views 7.5° apart: 15 kept pixels up to 5.46 ε
+    #: off; 2 px: 1 at 1.06 ε; a ring with a twin 3.5° on: 2 up to 1.39 ε); 3 px held on
+    #: all four (largest 0.70 ε): docs/design.md, 'Dense depth ε'
+    disparity_error_px: float = 3.0
     #: pairs whose depth intervals must share a point for a pixel to be kept (≥ 2: the fused
     #: interval assumes at most one of them wrong)
     min_pairs: int = 2
