@@ -191,3 +191,29 @@ def test_larger_blocks_stay_within_eps_under_the_window_bound(sample):
     points, eps = _kept_points(dataclasses.replace(rays, dense=dense))
     assert len(points) > 500_000
     assert np.all(truth.distance(points) <= eps + truth.tolerance)
+
+
+def test_a_twin_ring_of_views_stays_within_eps(tmp_path):
+    """The sample's scene seen by another layout: 12 views 30° apart and a twin of each
+    3.5° on (view selection off, so near-identical views pair too). With Δ = 1 px, 2 kept
+    pixels were up to 3.30 ε off here (and on a 48-view ring 15, up to 5.46 ε): the
+    layout-dependence that made the default Δ 3 px (docs/design.md, 'Dense depth ε')."""
+    from generate_sample import STAND, _centre3d, _object3d
+
+    from scan2cage.multiview.selection import ViewSelection
+    from scan2cage.synthetic.logs import write_color_log
+    from scan2cage.synthetic.viewpoints import ring_poses
+
+    centre = _centre3d("mug")
+    poses = ring_poses(centre, 0.35, 12, 30.0) + ring_poses(centre, 0.35, 12, 30.0,
+                                                            start_deg=3.5)
+    log = write_color_log(tmp_path / "twin.mcap", _object3d("mug"), poses, stand=STAND,
+                          image_format="jpeg", seed=11, views="twin ring").path
+    with open_view_log(log) as src:
+        truth = Truth(src.report.ground_truth)
+    rays = multiview_rays(log, assumptions=_assumptions(truth, PoseNoise()),
+                          options=MultiviewOptions(selection=ViewSelection(
+                              min_baseline_m=0.0, min_angle_deg=0.0)))
+    points, eps = _kept_points(rays)
+    assert len(points) > 200_000  # measured: 476,623
+    assert np.all(truth.distance(points) <= eps + truth.tolerance)
