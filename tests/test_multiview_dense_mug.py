@@ -5,9 +5,9 @@ declared assumptions, the support plane as the height cut) with the default opti
 which dense depth is on, and checked against the true mesh and table: P⁻ ⊆ truth ⊆ P⁺,
 and for 10 mm ball fingers C⁻ ⊆ truth ⊕ B(r) ⊆ C⁺; C⁻ is not empty (the sparse points
 alone give less than half of it) and the unknown fraction is at most 0.5 (issue 15's
-target; measured 0.393). The same pictures with TF poses off by up to 1 mm / 0.1°
-(two seeds) give ε of 7–16 mm, above t/2: those rays carve but certify nothing, and the
-bounds still contain the truth.
+target; measured 0.423 at the default Δ = 3 px). The same pictures with TF poses off by
+up to 1 mm / 0.1° (two seeds) give a median ε of 11.5 mm, above t/2: those rays carve
+but certify nothing, and the bounds still contain the truth.
 """
 
 from __future__ import annotations
@@ -112,9 +112,9 @@ def test_dense_pixels_lie_within_their_eps(run):
 
 
 def test_unknown_fraction_at_most_half(sample):
-    # measured: 0.393 (sparse points alone: 0.83; before the midpoint disparity, the
-    # at-most-one-pair-wrong fusion and 8 partners per view: 0.551; with the carving cap at
-    # 0.45·t instead of 2·t: 0.412)
+    # measured: 0.423 (Δ = 1 px: 0.393; sparse points alone: 0.83; before the midpoint
+    # disparity, the at-most-one-pair-wrong fusion and 8 partners per view: 0.551; with the
+    # carving cap at 0.45·t instead of 2·t: 0.412)
     assert sample[3].stats["unknown_fraction"] <= 0.5
 
 
@@ -130,7 +130,7 @@ def test_the_bounds_contain_the_truth(run):
 
 
 def test_ten_millimetre_fingers_have_a_nonempty_c_minus(sample):
-    assert sample[4].inner.mask.sum() > 1000  # measured: 5,959 voxels
+    assert sample[4].inner.mask.sum() > 1000  # measured: 2,045 voxels (Δ = 1 px: 5,959)
 
 
 def test_ten_millimetre_fingers_have_a_sound_c_space(run):
@@ -173,7 +173,7 @@ def test_noisy_poses_carve_with_rays_that_certify_nothing(noisy):
     _, truth, rays, bounds, _ = noisy
     t = truth.generation["assumptions"]["min_wall_thickness_m"]
     eps = rays.dense.eps
-    assert len(eps) > 100_000 and np.median(eps) > t / 2  # measured: 369,361; 9.2 mm
+    assert len(eps) > 100_000 and np.median(eps) > t / 2  # measured: 269,937; 11.5 mm
     assert bounds.stats["unknown_fraction"] < 0.9  # measured: 0.825 (nothing carved: 1.0)
 
 
