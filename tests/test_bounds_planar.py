@@ -248,7 +248,13 @@ def test_fan_wedge_shrink_is_perpendicular_to_the_chord():
     sag = 0.05 - math.sqrt(0.05 ** 2 - chord ** 2 / 4)
     h = abs(q0[0] * q1[1] - q0[1] * q1[0]) / chord
     ratio = (h - sag) / h
-    assert depth[0] == pytest.approx(ratio * min(r), rel=1e-6)
+    # the full triangle's depth, or that of the triangle cut back to the shorter beam
+    # (both sides min(r) long) when that one reaches further
+    ell = min(r)
+    sag_cut = 0.05 - math.sqrt(0.05 ** 2 - (ell * math.sin(0.005)) ** 2)
+    cut = ell * math.cos(0.005) - sag_cut
+    assert cut > ratio * min(r)
+    assert depth[0] == pytest.approx(cut, rel=1e-6)
     # the naive radial shrink (ranges minus the sagitta) keeps points much closer than the
     # sagitta to the chord, where a disc of radius ρ may bulge
     naive_far = [(r[k] - sag) * u[k] for k in range(2)]
@@ -360,3 +366,49 @@ def test_invalid_ranges_carve_nothing():
     b = planar_bounds([odd], ROI, a)
     assert b.stats["wedges_carved"] == 0
     assert b.outer.mask.all()
+
+
+def _sector_distance(c, radius, a0, a1):
+    """Exact distance from point c to the sector {ρu(α): 0 ≤ ρ ≤ radius, a0 ≤ α ≤ a1}."""
+    ang = math.atan2(c[1], c[0])
+    if a0 <= ang <= a1:
+        return max(math.hypot(*c) - radius, 0.0)
+    return min(LineString([(0, 0), (radius * math.cos(a), radius * math.sin(a))]).distance(
+        Point(c)) for a in (a0, a1))
+
+
+@pytest.mark.parametrize(("step_deg", "f0", "f1"), [
+    (0.5, 1.5, 1.6),     # far wall: the full triangle's chord is ≥ 2ρ
+    (0.5, 0.4, 4.0),     # silhouette: one beam hits, its neighbour passes by
+    (2.0, 3.9, 3.9),     # two beams without a return, free to their range
+    (10.0, 0.05, 0.3),   # a coarse step
+])
+def test_wedges_cut_back_keep_every_disc_out(step_deg, f0, f1):
+    # P is a union of discs of radius ρ, each missing both free segments: brute force
+    # over disc centres (a grid, plus the discs through both ends of the cut-back
+    # triangle, the deepest ones), none may meet the carved sector
+    rho = 0.003
+    a = SensorAssumptions(range_noise=0.0, min_thickness=0.006, min_feature_radius=rho,
+                          neighbour_gap=10.0)
+    th = math.radians(step_deg)
+    u = np.array([[1.0, 0.0], [math.cos(th), math.sin(th)]])
+    scan = PlanarScan(0, "t#0", np.zeros(2), u, np.array([f0, f1]), np.array([True]), 10.0)
+    _, depth = fan_wedges(scan, a)
+    assert np.isfinite(depth[0]) and depth[0] > 0
+    segs = [LineString([(0, 0), tuple(f * u[k])]) for k, f in enumerate((f0, f1))]
+    ell = min(f0, f1, rho / math.tan(th / 2))
+    ends = ell * u
+    mid, half = ends.mean(axis=0), np.linalg.norm(ends[1] - ends[0]) / 2
+    out = mid / np.linalg.norm(mid)
+    deepest = [mid + out * math.sqrt(max(rho ** 2 - half ** 2, 0.0)) * k for k in (1.0, 1.0001)]
+    reach = depth[0] + 2 * rho
+    xs = np.linspace(-rho, reach, 400)
+    ys = np.linspace(-rho, reach * math.sin(th) + rho, 200)
+    centres = [np.array([x, y]) for x in xs for y in ys] + deepest
+    checked = 0
+    for c in centres:
+        if min(seg.distance(Point(c)) for seg in segs) < rho:
+            continue  # this disc meets a free segment: not part of P
+        checked += 1
+        assert _sector_distance(c, depth[0], 0.0, th) >= rho - 1e-12
+    assert checked > 1000

@@ -12,7 +12,9 @@ height ≤ s = ρ − √(ρ² − L²/4). So the part of T farther than s from 
 line — the triangle similar to T with ratio (h − s)/h, h the distance from o
 to the line — is free. The shrink is perpendicular to the chord, so it stays
 sound at grazing incidence (shrinking the ranges by s would not). The
-neighbour gap only filters pairs further. A grid cell is free when it lies
+neighbour gap only filters pairs further. Where L ≥ 2ρ (far returns within G
+of each other), the two segments cut back to a common length ℓ ≤ ρ·cot(θ/2)
+span a triangle that passes (:func:`_truncated_depth`). A grid cell is free when it lies
 inside one scan's fan of such triangles (with a pose error δ: when the cell
 grown by δ does); P⁺ is every ROI cell never proven free.
 
@@ -140,10 +142,36 @@ def fan_wedges(scan: PlanarScan, a: SensorAssumptions, *, checked: bool = False
     with np.errstate(invalid="ignore"):
         depth = ratio * np.where((t > 0) & (t < 1), height, ends)
     depth = np.where(ok, depth, np.nan)
+    # not across a depth jump (a silhouette): the ρ assumption is most often broken there,
+    # by the sharp edges of real objects (the CARMEN log's door frames)
+    one_surface = np.linalg.norm(p[1:] - p[:-1], axis=1) <= a.neighbour_gap
+    depth = np.fmax(depth, _truncated_depth(free, step, nbr & one_surface, rho))
     if phi[-1] - phi[0] >= 2 * math.pi:  # overlapping sweep: keep the first full turn only
         keep = (phi[1:] - phi[0]) < 2 * math.pi - 1e-9
         depth = np.where(keep, depth, np.nan)
     return phi, depth
+
+
+def _truncated_depth(free: np.ndarray, step: np.ndarray, pairs: np.ndarray, rho: float
+                     ) -> np.ndarray:
+    """Safe depth of each wedge whose two free segments are cut back to a common length ℓ.
+
+    Any sub-segments [o, ℓu) of free segments are free, so the sagitta argument
+    holds for the isosceles triangle they span. Its chord 2ℓ·sin(θ/2) stays
+    below 2ρ for ℓ ≤ ρ·cot(θ/2), where the safe depth ℓ·cos(θ/2) − s peaks at
+    ρ(1/sin(θ/2) − 1). This carves the near part of wedges whose full triangle
+    has a chord ≥ 2ρ: far returns, and beams without a return under
+    ``no_return_is_free``. ``pairs`` selects the wedges (NaN elsewhere).
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        half = step / 2
+        ell = np.fmin(np.fmin(free[:-1], free[1:]), rho / np.tan(half))
+        chord = 2 * ell * np.sin(half)
+        sag = rho - np.sqrt(np.maximum(rho * rho - chord * chord / 4, 0.0))
+        depth = ell * np.cos(half) - sag - NUMERIC_MARGIN
+        usable = (pairs & np.isfinite(free[:-1]) & np.isfinite(free[1:]) & (step > 0)
+                  & (step < _MAX_STEP) & (chord < 2 * rho) & (depth > 0))
+    return np.where(usable, depth, np.nan)
 
 
 @numba.njit(cache=True)
