@@ -412,3 +412,15 @@ def test_wedges_cut_back_keep_every_disc_out(step_deg, f0, f1):
         checked += 1
         assert _sector_distance(c, depth[0], 0.0, th) >= rho - 1e-12
     assert checked > 1000
+
+
+def test_wedges_are_not_cut_back_across_a_depth_jump():
+    # a silhouette (one beam hits at 0.4 m, the next one 1.2 m behind) is where real objects
+    # break the ρ assumption with sharp edges: no wedge there (docs/design.md)
+    a = SensorAssumptions(range_noise=0.0, min_thickness=0.006, min_feature_radius=0.003)
+    th = math.radians(0.5)
+    u = np.array([[1.0, 0.0], [math.cos(th), math.sin(th)]])
+    jump = PlanarScan(0, "t#0", np.zeros(2), u, np.array([0.4, 1.6]), np.array([True]), 10.0)
+    wall = PlanarScan(0, "t#1", np.zeros(2), u, np.array([1.5, 1.51]), np.array([True]), 10.0)
+    assert np.isnan(fan_wedges(jump, a)[1][0])
+    assert fan_wedges(wall, a)[1][0] > 0.6  # far returns on one surface: cut back to 0.69 m
