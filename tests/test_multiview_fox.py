@@ -32,8 +32,9 @@ OPTIONS = MultiviewOptions(
     errors=PointErrorModel(pixel_sigma=1.0),  # JPEG photos: keypoints good to 3 px
     max_grid_side=512,
     # the fox's texture is smooth: blocks of 9 and min_texture 2 match far more of it (fox
-    # coverage median 3.5 % → 10.9 %); blocks above 5 need the window bound to stay within
-    # ε on the mug (tests/test_multiview_dense_mug.py)
+    # coverage per view min / median / max 0.3 / 3.7 / 18.7 % → 2.2 / 10.9 / 81 %); blocks above 5 need the window bound to stay within
+    # ε on the mug (tests/test_multiview_dense_mug.py), and even so leave 1–5 pixels beyond
+    # ε on other mug layouts (benchmarks/bench_dense_layouts.py): not a setting for users yet
     dense=DenseOptions(block_size=9, min_texture=2.0, window_bound=True))
 
 

@@ -143,7 +143,9 @@ class DenseOptions:
     #: window (assumption A1w instead of A1: block matching may return the disparity of any
     #: point its window shows; docs/design.md, 'Dense depth ε'). Needed for blocks above 5: on
     #: the sample mug, blocks of 9 with min_texture 2 left 21 kept pixels up to 1.39 ε off
-    #: without it and none with it (largest 0.89 ε), at about twice the ε
+    #: without it and none with it (largest 0.89 ε), at about twice the ε. Not enough on
+    #: other layouts: there 1–5 pixels stay beyond ε (up to 2.17 ε), even at Δ = 5 px
+    #: (benchmarks/bench_dense_layouts.py; docs/design.md, 'Dense depth ε')
     window_bound: bool = False
     num_threads: int | None = None  # pairs matched at once; None: every CPU
 
