@@ -171,6 +171,45 @@ def test_fuse_is_the_union_over_the_dropped_pair_of_the_others_intersection():
         assert r[p] + e[p] == pytest.approx(max(b for _, b in parts))
 
 
+def test_fuse_counts_pairs_with_near_identical_partners_as_one():
+    # a pixel of view 6 on the twin-ring mug (bench_dense_layouts): three pairs right, the
+    # two with twin partners (3.5° apart) 14 mm off alike; truth at 1.000
+    ranges = np.array([[1.000, 1.000], [1.000, np.nan], [1.001, np.nan], [1.014, 0.93],
+                       [1.014, 0.93]])
+    eps = np.array([[0.012, 0.01], [0.010, np.nan], [0.013, np.nan], [0.0057, 0.02],
+                    [0.0057, 0.02]])
+    r, e, _ = _fuse(ranges, eps, 2)  # each pair its own: "at most one wrong" fails
+    assert not r[0] - e[0] <= 1.000 <= r[0] + e[0]
+    r, e, dropped = _fuse(ranges, eps, 2, [0, 1, 2, 3, 3])
+    assert r[0] - e[0] <= 1.000 <= r[0] + e[0]
+    # pixel 1: the truth pair (1.00 ± 0.01) and the twins (0.93 ± 0.02) share no point
+    assert np.isnan(r[1]) and dropped == 1
+    # measured by the twins alone: one group, dropped
+    r, _, dropped = _fuse(ranges[3:, :1], eps[3:, :1], 2, [3, 3])
+    assert np.isnan(r[0]) and dropped == 1
+
+
+def test_fuse_with_groups_is_the_union_over_the_dropped_group_of_the_others_intersection():
+    rng = np.random.default_rng(4)
+    k, n = 5, 2000
+    groups = [0, 1, 1, 2, 2]
+    ranges = 1 + rng.normal(0, 0.01, (k, n))
+    eps = rng.uniform(0.005, 0.03, (k, n))
+    ranges[rng.random((k, n)) < 0.3] = np.nan
+    r, e, _ = _fuse(ranges, eps, 2, groups)
+    label = np.array(groups)
+    for p in range(n):
+        ok = np.isfinite(ranges[:, p])
+        lo, hi = ranges[:, p] - eps[:, p], ranges[:, p] + eps[:, p]
+        if len(set(label[ok])) < 2 or lo[ok].max() > hi[ok].min():
+            assert np.isnan(r[p])
+            continue
+        parts = [(lo[ok & (label != g)].max(), hi[ok & (label != g)].min())
+                 for g in set(label[ok])]
+        assert r[p] - e[p] == pytest.approx(min(a for a, _ in parts))
+        assert r[p] + e[p] == pytest.approx(max(b for _, b in parts))
+
+
 def test_a_rectified_pixel_is_kept_only_with_all_of_its_neighbourhood():
     disp = np.full((5, 6), 7.0, dtype=np.float32)
     disp[2, 0] = np.nan  # a pixel that failed a check

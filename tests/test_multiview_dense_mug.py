@@ -23,7 +23,13 @@ from multiview_helpers import Truth, soundness_samples, voxel_of, write_views
 
 from scan2cage.ingest.loader import open_view_log
 from scan2cage.multiview.dense import DenseOptions, dense_depth
-from scan2cage.multiview.pipeline import MultiviewOptions, _carver_reach, carve, multiview_rays
+from scan2cage.multiview.pipeline import (
+    MultiviewOptions,
+    _carver_reach,
+    _noise_cap,
+    carve,
+    multiview_rays,
+)
 from scan2cage.perception.assumptions import SensorAssumptions
 from scan2cage.perception.cspace_volume import dilate_volume_bounds
 from scan2cage.synthetic.sensors import PinholeCamera
@@ -89,8 +95,12 @@ def sample(tmp_path_factory):
 
 
 def _kept_points(rays):
+    return _dense_points(rays.dense)
+
+
+def _dense_points(dense):
     points, eps = [], []
-    for b in rays.dense.bundles:
+    for b in dense.bundles:
         kept = np.isfinite(b.ranges)
         points.append(b.origin + b.ranges[kept, None] * b.directions[kept])
         eps.append(b.range_noise[kept])
@@ -195,9 +205,10 @@ def test_larger_blocks_stay_within_eps_under_the_window_bound(sample):
 
 def test_a_twin_ring_of_views_stays_within_eps(tmp_path):
     """The sample's scene seen by another layout: 12 views 30° apart and a twin of each
-    3.5° on (view selection off, so near-identical views pair too). With Δ = 1 px, 2 kept
-    pixels were up to 3.30 ε off here (and on a 48-view ring 15, up to 5.46 ε): the
-    layout-dependence that made the default Δ 3 px (docs/design.md, 'Dense depth ε')."""
+    3.5° on (view selection off, so near-identical views pair too). The two pairs of a view
+    with a view and its twin go wrong alike, so the fusion counts them as one
+    (``_partner_groups``): without that, at Δ = 1 px 2 kept pixels were up to 3.30 ε off
+    here (docs/design.md, 'Dense depth ε'). Δ = 1 px is checked on top of the default 3."""
     from generate_sample import STAND, _centre3d, _object3d
 
     from scan2cage.multiview.selection import ViewSelection
@@ -211,9 +222,17 @@ def test_a_twin_ring_of_views_stays_within_eps(tmp_path):
                           image_format="jpeg", seed=11, views="twin ring").path
     with open_view_log(log) as src:
         truth = Truth(src.report.ground_truth)
-    rays = multiview_rays(log, assumptions=_assumptions(truth, PoseNoise()),
-                          options=MultiviewOptions(selection=ViewSelection(
-                              min_baseline_m=0.0, min_angle_deg=0.0)))
+    a = _assumptions(truth, PoseNoise())
+    options = MultiviewOptions(selection=ViewSelection(min_baseline_m=0.0, min_angle_deg=0.0))
+    rays = multiview_rays(log, assumptions=a, options=options)
     points, eps = _kept_points(rays)
     assert len(points) > 200_000  # measured: 476,623
+    assert np.all(truth.distance(points) <= eps + truth.tolerance)
+    fine = dense_depth(rays.model, rays.roi, DenseOptions(disparity_error_px=1.0),
+                       rays.carving.pose_error_translation,
+                       a.pose_error_rotation + rays.model.extra_pose_error_rad,
+                       _noise_cap(options, a), options.see_through_fraction,
+                       reach_m=_carver_reach(a))
+    points, eps = _dense_points(fine)
+    assert len(points) > 200_000  # measured: 270,907
     assert np.all(truth.distance(points) <= eps + truth.tolerance)

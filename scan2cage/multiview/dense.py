@@ -97,7 +97,9 @@ class DenseOptions:
     #: pixels twice and, with at most one wrong, narrow the fused interval: on the sample mug
     #: 8 gave an unknown fraction of 0.41 (4: 0.50)
     neighbours: int = 8
-    min_angle_deg: float = 5.0  # triangulation angle at the view's sparse points
+    #: triangulation angle at the view's sparse points; two partners of a view closer than
+    #: this to each other count as one pair in the fusion (``_partner_groups``)
+    min_angle_deg: float = 5.0
     max_angle_deg: float = 45.0
     #: wider: smaller ε, but SGBM matches less of a curved surface, and false matches grow: on
     #: the 24-view sample mug, 30° without ``rim_px`` and the all-pairs-agree rule left 5 of
@@ -143,9 +145,9 @@ class DenseOptions:
     #: window (assumption A1w instead of A1: block matching may return the disparity of any
     #: point its window shows; docs/design.md, 'Dense depth ε'). Needed for blocks above 5: on
     #: the sample mug, blocks of 9 with min_texture 2 left 21 kept pixels up to 1.39 ε off
-    #: without it and none with it (largest 0.89 ε), at about twice the ε. Not enough on
-    #: other layouts: there 1–5 pixels stay beyond ε (up to 2.17 ε), even at Δ = 5 px
-    #: (benchmarks/bench_dense_layouts.py; docs/design.md, 'Dense depth ε')
+    #: without it and none with it (largest 0.89 ε), at about twice the ε. Not enough on a
+    #: 48-view ring: 1 pixel 1.57 ε off (benchmarks/bench_dense_layouts.py; docs/design.md,
+    #: 'Dense depth ε')
     window_bound: bool = False
     num_threads: int | None = None  # pairs matched at once; None: every CPU
 
@@ -190,6 +192,7 @@ class _Side:
     """One view of a rectified pair: its grid and what the pair measured on it."""
 
     view: int
+    partner: int  # the pair's other view
     grid: CameraModel
     range_: np.ndarray  # (H·W,) NaN: nothing measured
     eps: np.ndarray
@@ -269,8 +272,10 @@ def dense_depth(model: SparseModel, roi: tuple[float, ...], options: DenseOption
         per_view.append(entry)
         if len(sides[v]) < options.min_pairs:
             continue
+        groups = _partner_groups(model, v, [s.partner for s in sides[v]], options.min_angle_deg)
         r, eps, disagree = _fuse(np.stack([s.range_ for s in sides[v]]),
-                                 np.stack([s.eps for s in sides[v]]), options.min_pairs)
+                                 np.stack([s.eps for s in sides[v]]), options.min_pairs,
+                                 groups)
         dropped["fewer than min_pairs agreeing pairs"] += disagree
         over = np.isfinite(r) & (eps > max_eps_m)
         dropped["ε above the cap"] += int(over.sum())
@@ -558,7 +563,7 @@ def _match_pair(model: SparseModel, pair: tuple[int, int], grids: dict[int, Came
         rng, eps = _depth_on_grid(g, r, p, _window_range(disp, window), vertical, mirror,
                                   f, baseline, offset,
                                   model.poses[view], model.poses[other][:3, 3], o, e_t, e_r)
-        sides.append(_Side(view, g, rng, eps))
+        sides.append(_Side(view, other, g, rng, eps))
     clock["grid"] = time.thread_time() - tick
     return sides
 
@@ -848,21 +853,55 @@ def _depth_on_grid(grid: CameraModel, r: np.ndarray, p: np.ndarray,
     return rng, eps
 
 
-def _fuse(ranges: np.ndarray, eps: np.ndarray, min_pairs: int
-          ) -> tuple[np.ndarray, np.ndarray, int]:
-    """Per pixel measured by k ≥ ``min_pairs`` pairs whose intervals [r − ε, r + ε] share a
-    point, the interval [second-largest lower end, second-smallest upper end]; and how many
-    measured pixels were dropped (too few pairs, or intervals with no common point).
+def _partner_groups(model: SparseModel, view: int, partners: list[int], min_angle_deg: float
+                    ) -> list[int]:
+    """A group label per partner of ``view``: partners closer than ``min_angle_deg`` to each
+    other (the median angle at the view's sparse points, the pair rule's) are one group.
 
-    Under the assumption that at most one of a pixel's pairs breaks the 1 px bound, the truth
-    lies in the intersection of all intervals but one, for some one; the union of those k
-    intersections is exactly that interval (with k = 2: the hull of the two). Disjoint
-    intervals break the assumption (two pairs wrong, or the one wrong pair is unknown):
-    dropped. docs/design.md, 'Dense depth ε'.
+    Two such partners see the view's pixels almost alike, so their pairs go wrong alike: on
+    a ring with a twin of each view 3.5° on, two twin pairs agreed 66 mm off the surface
+    (docs/design.md, 'Dense depth ε'). The fusion counts a group as one measurement.
     """
-    lo = np.sort(np.where(np.isfinite(ranges), ranges - eps, -np.inf), axis=0)
-    hi = np.sort(np.where(np.isfinite(ranges), ranges + eps, np.inf), axis=0)
-    count = np.isfinite(ranges).sum(axis=0)
-    keep = (count >= min_pairs) & (lo[-1] <= hi[0])
-    h_lo, h_hi = np.where(keep, lo[-2], np.nan), np.where(keep, hi[1], np.nan)
-    return (h_lo + h_hi) / 2, (h_hi - h_lo) / 2, int(np.sum((count > 0) & ~keep))
+    points = model.points[np.unique(np.repeat(
+        np.arange(len(model.points)), np.diff(model.track_start))[model.track_view == view])]
+    centres = model.poses[partners, :3, 3]
+    label = list(range(len(partners)))
+    if len(points) == 0:
+        return label
+    close = np.degrees(np.stack([_angles_at(c, centres, points) for c in centres])) < min_angle_deg
+
+    def root(i: int) -> int:
+        while label[i] != i:
+            i = label[i]
+        return i
+
+    for i, j in zip(*np.nonzero(np.triu(close, 1)), strict=True):
+        label[root(int(j))] = root(int(i))
+    return [root(i) for i in range(len(partners))]
+
+
+def _fuse(ranges: np.ndarray, eps: np.ndarray, min_pairs: int, groups: list[int] | None = None
+          ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Per pixel measured by pairs of k ≥ ``min_pairs`` groups (``groups``: a label per
+    pair, default each pair its own) whose intervals [r − ε, r + ε] share a point, the union
+    over the groups of the intersection of the other groups' intervals; and how many
+    measured pixels were dropped (too few groups, or intervals with no common point).
+
+    Under the assumption that at most one group's pairs break the disparity bound, the
+    truth lies in the intersection of all intervals outside one group, for some group, so in
+    that union (one pair per group: [second-largest lower end, second-smallest upper end];
+    with two: the hull). Disjoint intervals break the assumption (two groups wrong, or the
+    wrong one is unknown): dropped. docs/design.md, 'Dense depth ε'.
+    """
+    groups = list(range(len(ranges))) if groups is None else groups
+    label = np.asarray(groups)
+    measured = np.isfinite(ranges)
+    lo = np.where(measured, ranges - eps, -np.inf)
+    hi = np.where(measured, ranges + eps, np.inf)
+    names = np.unique(label)
+    count = np.stack([measured[label == g].any(axis=0) for g in names]).sum(axis=0)
+    keep = (count >= min_pairs) & (lo.max(axis=0) <= hi.min(axis=0))
+    h_lo = np.min([lo[label != g].max(axis=0, initial=-np.inf) for g in names], axis=0)
+    h_hi = np.max([hi[label != g].min(axis=0, initial=np.inf) for g in names], axis=0)
+    h_lo, h_hi = np.where(keep, h_lo, np.nan), np.where(keep, h_hi, np.nan)
+    return (h_lo + h_hi) / 2, (h_hi - h_lo) / 2, int(np.sum(measured.any(axis=0) & ~keep))
