@@ -32,11 +32,12 @@ OPTIONS = MultiviewOptions(
     errors=PointErrorModel(pixel_sigma=1.0),  # JPEG photos: keypoints good to 3 px
     max_grid_side=512,
     # the fox's texture is smooth: blocks of 9 and min_texture 2 match far more of it (fox
-    # coverage per view min / median / max 0.3 / 2.7 / 18.7 % → 1.9 / 9.4 / 82.6 %); blocks
-    # above 5 need the window bound to stay within ε on the mug
-    # (tests/test_multiview_dense_mug.py), and even so leave a pixel beyond ε on a 48-view
-    # mug (benchmarks/bench_dense_layouts.py): not a setting for users yet
-    dense=DenseOptions(block_size=9, min_texture=2.0, window_bound=True))
+    # coverage per view min / median / max 0.3 / 2.7 / 18.7 % → 1.6 / 9.5 / 82.9 %). Blocks
+    # above 5 need the window bound, and with Δ = 3 px they left a pixel 1.57 ε off on a
+    # 48-view mug; at Δ = 4 px no pixel is beyond ε on any layout of
+    # benchmarks/bench_dense_layouts.py (largest 0.66 ε)
+    dense=DenseOptions(block_size=9, min_texture=2.0, window_bound=True,
+                       disparity_error_px=4.0))
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +78,7 @@ def test_fox_dense_depth_agrees_with_the_sparse_points(fox):
     its view projects into must agree with it (|Δr| ≤ both ε). Issue 15's target, 30 % of
     the fox's pixels in every view, is not met: of the fox's pixels (proxy: the convex hull
     of the usable sparse points more than 0.1 in front of the RANSAC plane of the wall
-    behind it, :func:`_fox_pixels`) 1.9–83 % per view, median 9.4 % (blocks of 5 and
+    behind it, :func:`_fox_pixels`) 1.6–83 % per view, median 9.5 % (blocks of 5 and
     min_texture 4: 0.3–19 %, median 2.7 %). Where the rest is lost (furthest stage any pair
     reached, 166,211 fox pixels of the 20 views, measured with 0.6.2, before pairs with
     near-identical partners counted as one): no disparity from SGBM 12,971, left-right
@@ -149,8 +150,8 @@ def _fox_pixels(fox, grid_side: int) -> dict[str, np.ndarray]:
 
 
 def test_fox_dense_depth_covers_a_tenth_of_the_fox_in_the_median_view(fox):
-    """Issue 15 asks for 30 % in every view; measured with the fox test's settings: 1.9 %
-    (view 17), median 9.4 %, up to 83 % (blocks of 5 and min_texture 4: median 2.7 %, up to
+    """Issue 15 asks for 30 % in every view; measured with the fox test's settings: 1.6 %
+    (view 12), median 9.5 %, up to 83 % (blocks of 5 and min_texture 4: median 2.7 %, up to
     19 %). View 12 had 0 % while 4 of its 6 pairs were skipped as 'region of interest outside
     a view of the pair' (corners of the grown region behind both rectified cameras); now 2.8 %."""
     fox_pixels = _fox_pixels(fox, OPTIONS.dense.grid_side)

@@ -145,9 +145,9 @@ class DenseOptions:
     #: window (assumption A1w instead of A1: block matching may return the disparity of any
     #: point its window shows; docs/design.md, 'Dense depth ε'). Needed for blocks above 5: on
     #: the sample mug, blocks of 9 with min_texture 2 left 21 kept pixels up to 1.39 ε off
-    #: without it and none with it (largest 0.89 ε), at about twice the ε. Not enough on a
-    #: 48-view ring: 1 pixel 1.57 ε off (benchmarks/bench_dense_layouts.py; docs/design.md,
-    #: 'Dense depth ε')
+    #: without it and none with it (largest 0.89 ε), at about twice the ε. On a 48-view ring
+    #: those settings need Δ = 4 px (at 3: 1 pixel 1.57 ε off; benchmarks/bench_dense_layouts.py,
+    #: docs/design.md, 'Dense depth ε')
     window_bound: bool = False
     num_threads: int | None = None  # pairs matched at once; None: every CPU
 
