@@ -442,7 +442,7 @@ def _pairs(model: SparseModel, o: DenseOptions) -> tuple[list[tuple[int, int]], 
     """Unordered view pairs to match, and the views that found no partner (with why)."""
     n = len(model.views)
     registered = np.flatnonzero(np.all(np.isfinite(model.poses.reshape(n, -1)), axis=1))
-    owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
+    owner = model.track_point
     seen = np.zeros((n, len(model.points)), dtype=bool)
     seen[model.track_view, owner] = True
     centres = model.poses[:, :3, 3]
@@ -694,7 +694,7 @@ def _rays_box(g: CameraModel, k: np.ndarray, d: np.ndarray, r: np.ndarray, pose:
 def _seen_points(model: SparseModel, a: int, b: int, roi: tuple[float, ...]) -> np.ndarray:
     """The sparse points inside ``roi`` that view ``a`` or view ``b`` observes (both: too
     narrow, the shared points of a wide pair can all lie on the background)."""
-    owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
+    owner = model.track_point
     both = np.unique(owner[(model.track_view == a) | (model.track_view == b)])
     x = model.points[both]
     return x[np.all((x >= roi[:3]) & (x <= roi[3:]), axis=1)]
@@ -862,8 +862,7 @@ def _partner_groups(model: SparseModel, view: int, partners: list[int], min_angl
     a ring with a twin of each view 3.5° on, two twin pairs agreed 66 mm off the surface
     (docs/design.md, 'Dense depth ε'). The fusion counts a group as one measurement.
     """
-    points = model.points[np.unique(np.repeat(
-        np.arange(len(model.points)), np.diff(model.track_start))[model.track_view == view])]
+    points = model.points[np.unique(model.track_point[model.track_view == view])]
     centres = model.poses[partners, :3, 3]
     label = list(range(len(partners)))
     if len(points) == 0:

@@ -208,7 +208,7 @@ def _bounded_points(model: SparseModel, opts: MultiviewOptions, a: SensorAssumpt
     """The points kept for carving, the carver's assumptions and the rays."""
     e_t = a.pose_error_translation + model.extra_pose_error_m
     e_r = a.pose_error_rotation + model.extra_pose_error_rad
-    owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
+    owner = model.track_point
     points = bound_points(model, opts.errors, e_t, e_r)
     points = points.drop(points.eps > _noise_cap(opts, a), owner, "ε above max_carving_noise_m")
     if points.usable.any():

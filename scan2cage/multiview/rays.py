@@ -71,7 +71,7 @@ def ray_bundles(model: SparseModel, bounds: PointBounds, max_side: int = 1024
                 ) -> tuple[list[RayBundle], float]:
     """One image-organised RayBundle per view with used observations, and the largest lateral
     error angle (radians) of any return: k·σ·θ plus the snapping angle."""
-    owner = np.repeat(np.arange(len(model.points)), np.diff(model.track_start))
+    owner = model.track_point
     usable = bounds.used & np.isfinite(bounds.eps[owner])
     bundles, lateral = [], 0.0
     for v in np.unique(model.track_view[usable]):

@@ -110,6 +110,11 @@ class SparseModel:
     extra_pose_error_rad: float = 0.0
     report: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def track_point(self) -> np.ndarray:
+        """The point each observation belongs to, (m,): ``track_start`` inverted."""
+        return np.repeat(np.arange(len(self.points)), np.diff(self.track_start))
+
 
 def reconstruct(views: Sequence[CameraView], options: SfmOptions = SfmOptions()) -> SparseModel:
     """Features, matches and triangulated points of ``views`` (see the module docstring).

@@ -184,7 +184,7 @@ def bound_points(model: SparseModel, errors: PointErrorModel, pose_error_m: floa
                 "ε above max_point_error_m": 0}
     if n == 0:
         return PointBounds(points, eps, used, angle, rejected)
-    owner = np.repeat(np.arange(n), np.diff(model.track_start))
+    owner = model.track_point
     poses = model.poses[model.track_view]
     centres = poses[:, :3, 3]
     rays = np.einsum("mij,mj->mi", poses[:, :3, :3], _camera_rays(model))  # world keypoint rays
