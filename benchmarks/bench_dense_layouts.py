@@ -82,8 +82,9 @@ def measure(log: Path, selection: ViewSelection, dense: DenseOptions) -> dict[st
         points.append(b.origin + b.ranges[kept, None] * b.directions[kept])
         eps.append(b.range_noise[kept])
     points, eps = np.concatenate(points), np.concatenate(eps)
-    ratio = truth.distance(points) / eps
-    beyond = truth.distance(points) > eps + truth.tolerance
+    distance = truth.distance(points)
+    ratio = distance / eps
+    beyond = distance > eps + truth.tolerance
     report = rays.dense.report
     return {"kept": len(points), "beyond": int(beyond.sum()), "max_ratio": float(ratio.max()),
             "eps_mm": float(np.median(eps) * 1000), "coverage": report["coverage"]["median"],

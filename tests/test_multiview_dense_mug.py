@@ -94,10 +94,6 @@ def sample(tmp_path_factory):
     return _run("sample", tmp_path_factory.mktemp("mug"))
 
 
-def _kept_points(rays):
-    return _dense_points(rays.dense)
-
-
 def _dense_points(dense):
     points, eps = [], []
     for b in dense.bundles:
@@ -116,7 +112,7 @@ def test_dense_depth_is_on_by_default_and_covers_every_view(sample):
 def test_dense_pixels_lie_within_their_eps(run):
     _, truth, rays, bounds, _ = run
     report = bounds.stats["multiview"]["dense"]
-    points, eps = _kept_points(rays)
+    points, eps = _dense_points(rays.dense)
     assert len(points) == report["pixels_kept"] > 100_000
     assert np.all(truth.distance(points) <= eps + truth.tolerance)
 
@@ -198,7 +194,7 @@ def test_larger_blocks_stay_within_eps_under_the_window_bound(sample):
     dense = dense_depth(rays.model, rays.roi, options, 0.0, 0.0,
                         bounds.stats["multiview"]["dense"]["max_eps_m"],
                         reach_m=_carver_reach(rays.declared))
-    points, eps = _kept_points(dataclasses.replace(rays, dense=dense))
+    points, eps = _dense_points(dense)
     assert len(points) > 500_000
     assert np.all(truth.distance(points) <= eps + truth.tolerance)
 
@@ -225,7 +221,7 @@ def test_a_twin_ring_of_views_stays_within_eps(tmp_path):
     a = _assumptions(truth, PoseNoise())
     options = MultiviewOptions(selection=ViewSelection(min_baseline_m=0.0, min_angle_deg=0.0))
     rays = multiview_rays(log, assumptions=a, options=options)
-    points, eps = _kept_points(rays)
+    points, eps = _dense_points(rays.dense)
     assert len(points) > 200_000  # measured: 476,623
     assert np.all(truth.distance(points) <= eps + truth.tolerance)
     fine = dense_depth(rays.model, rays.roi, DenseOptions(disparity_error_px=1.0),
